@@ -1,0 +1,488 @@
+"""The compiled (numba) kernel of the in-process simulator.
+
+It is a line-by-line transcription of :func:`chaoslink.simulate.run_reference`
+and of the NumPy functions it calls (oscillators, estimator, channel, geometry,
+motion), written as loops so that numba compiles one tight loop per run. The
+NumPy code stays the readable reference; ``tests/test_kernel.py`` checks that
+both give the same trajectories for every built-in scenario and coupling mode.
+
+Differences that are not numerical: static networks (no motion) keep their
+gains in CSR form so that a sparse random geometric graph of 1000 nodes costs
+O(links) per evaluation, and polygons are skipped by bounding box before their
+edges are tested.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numba
+import numpy as np
+from numba import njit
+
+from .channel import true_sigma  # noqa: F401  (re-exported for symmetry with simulate)
+from .estimator import N_FLOOR, RESCALE
+from .oscillators import HARMONIC, LORENZ
+
+# Indices into the float parameter vector ``prm``.
+(P_DT, P_GAMMA, P_NU, P_CLAMP, P_TAU, P_RANGE, P_DMIN, P_FOV, P_MAXR, P_ETA, P_RHO0,
+ P_DAMP, P_AMAX, P_AMP, P_LEN, P_O0, P_O1, P_O2, P_NRAYS, P_KIND) = range(20)
+N_PARAMS = 20
+
+
+# --------------------------------------------------------------------------- oscillators
+
+
+@njit(cache=True, inline='always')
+def _oscillator_field(kind: int, o0: float, o1: float, o2: float, x: np.ndarray,
+                      out: np.ndarray) -> None:
+    for i in range(x.shape[0]):
+        if kind == LORENZ:
+            out[i, 0] = o0 * (x[i, 1] - x[i, 0])
+            out[i, 1] = x[i, 0] * (o1 - x[i, 2]) - x[i, 1]
+            out[i, 2] = x[i, 0] * x[i, 1] - o2 * x[i, 2]
+        elif kind == HARMONIC:
+            out[i, 0] = -o0 * x[i, 1]
+            out[i, 1] = o0 * x[i, 0]
+        else:
+            out[i, 0] = -x[i, 1] - x[i, 2]
+            out[i, 1] = x[i, 0] + o0 * x[i, 1]
+            out[i, 2] = o1 + (x[i, 0] - o2) * x[i, 2]
+
+
+@njit(cache=True, inline='always')
+def _chaos_rhs(prm: np.ndarray, x: np.ndarray, m: np.ndarray, n: np.ndarray, r: np.ndarray,
+               dx: np.ndarray, dm: np.ndarray, dn: np.ndarray) -> None:
+    _oscillator_field(int(prm[P_KIND]), prm[P_O0], prm[P_O1], prm[P_O2], x, dx)
+    gamma, nu, clamp = prm[P_GAMMA], prm[P_NU], prm[P_CLAMP] != 0.0
+    for i in range(x.shape[0]):
+        h = x[i, 0]
+        if r[i] != 0.0:
+            s = m[i] / n[i]
+            if clamp and s < 0.0:
+                s = 0.0
+            dx[i, 0] += gamma * (s * r[i] - h)
+        dm[i] = -nu * m[i] + r[i] * h
+        dn[i] = -nu * n[i] + r[i] * r[i]
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+@njit(cache=True, inline='always')
+def _segment_blocked(ax: float, ay: float, bx: float, by: float, edges: np.ndarray,
+                     owner: np.ndarray, bounds: np.ndarray) -> bool:
+    for poly in range(bounds.shape[0]):
+        if (max(ax, bx) < bounds[poly, 0] or min(ax, bx) > bounds[poly, 2]
+                or max(ay, by) < bounds[poly, 1] or min(ay, by) > bounds[poly, 3]):
+            continue
+        for e in range(edges.shape[0]):
+            if owner[e] != poly:
+                continue
+            cx, cy, dx, dy = edges[e, 0], edges[e, 1], edges[e, 2], edges[e, 3]
+            o1 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+            o2 = (bx - ax) * (dy - ay) - (by - ay) * (dx - ax)
+            if o1 == 0.0 and o2 == 0.0:
+                if (max(ax, bx) >= min(cx, dx) and max(cx, dx) >= min(ax, bx)
+                        and max(ay, by) >= min(cy, dy) and max(cy, dy) >= min(ay, by)):
+                    return True
+                continue
+            if o1 * o2 > 0.0:
+                continue
+            o3 = (dx - cx) * (ay - cy) - (dy - cy) * (ax - cx)
+            o4 = (dx - cx) * (by - cy) - (dy - cy) * (bx - cx)
+            if o3 * o4 <= 0.0:
+                return True
+        # no edge crossed: blocked only if the segment lies inside the polygon
+        if (ax < bounds[poly, 0] or ax > bounds[poly, 2]
+                or ay < bounds[poly, 1] or ay > bounds[poly, 3]):
+            continue
+        crossings = 0
+        for e in range(edges.shape[0]):
+            if owner[e] != poly:
+                continue
+            cx, cy, dx, dy = edges[e, 0], edges[e, 1], edges[e, 2], edges[e, 3]
+            if (cy > ay) != (dy > ay) and ax < cx + (ay - cy) * (dx - cx) / (dy - cy):
+                crossings += 1
+        if crossings % 2 == 1:
+            return True
+    return False
+
+
+@njit(cache=True)
+def _ray_distance(ox: float, oy: float, ux: float, uy: float, max_range: float,
+                  edges: np.ndarray, bounds: np.ndarray, owner: np.ndarray) -> float:
+    best = max_range
+    for poly in range(bounds.shape[0]):
+        # distance from the origin to the polygon's bounding box
+        gx = max(bounds[poly, 0] - ox, 0.0, ox - bounds[poly, 2])
+        gy = max(bounds[poly, 1] - oy, 0.0, oy - bounds[poly, 3])
+        if gx * gx + gy * gy > best * best:
+            continue
+        for e in range(edges.shape[0]):
+            if owner[e] != poly:
+                continue
+            cx, cy = edges[e, 0], edges[e, 1]
+            ex, ey = edges[e, 2] - cx, edges[e, 3] - cy
+            denom = ux * ey - uy * ex
+            if denom == 0.0:
+                continue
+            num_t = (cx - ox) * ey - (cy - oy) * ex
+            if num_t != 0.0 and (num_t < 0.0) != (denom < 0.0):
+                continue  # t < 0: the edge is behind the sensor, no division needed
+            t = num_t / denom
+            if t > max_range or t >= best:
+                continue
+            s = ((cx - ox) * uy - (cy - oy) * ux) / denom
+            if s >= 0.0 and s <= 1.0:
+                best = t
+    return best
+
+
+# --------------------------------------------------------------------------- channel
+
+
+@njit(cache=True)
+def _dense_gains(prm: np.ndarray, p: np.ndarray, beta: np.ndarray, use_beta: bool,
+                 edges: np.ndarray, owner: np.ndarray, bounds: np.ndarray,
+                 a: np.ndarray) -> None:
+    count = p.shape[0]
+    tau, range_max, dmin = prm[P_TAU], prm[P_RANGE], prm[P_DMIN]
+    for i in range(count):
+        a[i, i] = 0.0
+        for j in range(i + 1, count):
+            dxy0 = p[i, 0] - p[j, 0]
+            dxy1 = p[i, 1] - p[j, 1]
+            d = max(math.sqrt(dxy0 * dxy0 + dxy1 * dxy1), dmin)
+            g = 0.0
+            if d <= range_max and not _segment_blocked(p[i, 0], p[i, 1], p[j, 0], p[j, 1],
+                                                         edges, owner, bounds):
+                g = 1.0 / (d * d) if tau == 2.0 else d ** -tau
+                if use_beta:
+                    g = g * max(1.0 + beta[i, j], 0.0)
+            a[i, j] = g
+            a[j, i] = g
+
+
+@njit(cache=True, inline='always')
+def _dense_matvec(a: np.ndarray, x: np.ndarray, r: np.ndarray) -> None:
+    for i in range(a.shape[0]):
+        acc = 0.0
+        for j in range(a.shape[1]):
+            acc += a[i, j] * x[j, 0]
+        r[i] = acc
+
+
+@njit(cache=True, inline='always')
+def _csr_matvec(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, x: np.ndarray,
+                r: np.ndarray) -> None:
+    for i in range(indptr.shape[0] - 1):
+        acc = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            acc += data[k] * x[indices[k], 0]
+        r[i] = acc
+
+
+# --------------------------------------------------------------------------- motion
+
+
+@njit(cache=True)
+def _repulsion(prm: np.ndarray, p: np.ndarray, v: np.ndarray, edges: np.ndarray,
+               owner: np.ndarray, bounds: np.ndarray, rays: np.ndarray,
+               push: np.ndarray) -> None:
+    """F_O from one sweep; ``rays`` holds the world-aligned directions of a full scan."""
+    n_rays = int(prm[P_NRAYS])
+    fov = prm[P_FOV] * (math.pi / 180.0)
+    full = prm[P_FOV] >= 360.0
+    max_range, rho0, eta = prm[P_MAXR], prm[P_RHO0], prm[P_ETA]
+    for i in range(p.shape[0]):
+        heading = 0.0 if full else math.atan2(v[i, 1], v[i, 0])
+        best, bx, by = np.inf, 0.0, 0.0
+        for k in range(n_rays):
+            if full:
+                ux, uy = rays[k, 0], rays[k, 1]
+            else:
+                angle = heading + fov * ((k + 0.5) / n_rays - 0.5)
+                ux, uy = math.cos(angle), math.sin(angle)
+            dist = _ray_distance(p[i, 0], p[i, 1], ux, uy, max_range, edges, bounds, owner)
+            if dist < best:
+                best, bx, by = dist, ux, uy
+        rho = max(best, 1e-3 * rho0)
+        mag = eta * (1.0 / rho - 1.0 / rho0) / (rho * rho) if rho <= rho0 else 0.0
+        push[i, 0] = -mag * bx
+        push[i, 1] = -mag * by
+
+
+@njit(cache=True, inline='always')
+def _leader(t: float, wp: np.ndarray) -> tuple[float, float]:
+    last = wp.shape[0] - 1
+    if t < wp[0, 0]:
+        return wp[0, 1], wp[0, 2]
+    j = 0
+    while j < last and wp[j + 1, 0] <= t:
+        j += 1
+    if j >= last:
+        return wp[last, 1], wp[last, 2]
+    frac = (t - wp[j, 0]) / (wp[j + 1, 0] - wp[j, 0])
+    return wp[j, 1] + frac * (wp[j + 1, 1] - wp[j, 1]), wp[j, 2] + frac * (wp[j + 1, 2] - wp[j, 2])
+
+
+@njit(cache=True, inline='always')
+def _control(prm: np.ndarray, t: float, p: np.ndarray, v: np.ndarray, push: np.ndarray,
+             offsets: np.ndarray, waypoints: np.ndarray, u: np.ndarray) -> None:
+    cy, cz = _leader(t, waypoints)
+    k = prm[P_AMP] / prm[P_LEN]
+    length, damping, limit = prm[P_LEN], prm[P_DAMP], prm[P_AMAX]
+    for i in range(p.shape[0]):
+        d0 = p[i, 0] - (cy + offsets[i, 0])
+        d1 = p[i, 1] - (cz + offsets[i, 1])
+        w = math.exp(-(d0 * d0 + d1 * d1) / length)
+        u0 = (push[i, 0] + (-k) * d0 * w) - damping * v[i, 0]
+        u1 = (push[i, 1] + (-k) * d1 * w) - damping * v[i, 1]
+        norm = math.sqrt(u0 * u0 + u1 * u1)
+        scale = limit / max(norm, 1e-300) if norm > limit else 1.0
+        u[i, 0] = u0 * scale
+        u[i, 1] = u1 * scale
+
+
+# --------------------------------------------------------------------------- the loop
+
+
+@njit(cache=True)
+def _received(prm, p, x, moving, beta, use_beta, edges, owner, bounds, a, indptr, indices,
+              data, r) -> None:
+    if moving:
+        _dense_gains(prm, p, beta, use_beta, edges, owner, bounds, a)
+        _dense_matvec(a, x, r)
+    else:
+        _csr_matvec(indptr, indices, data, x, r)
+
+
+@njit(cache=True)
+def _stage(prm, t, sampled, moving, p, v, x, m, n, held_r, held_u, push, offsets, waypoints,
+           beta, use_beta, edges, owner, bounds, a, indptr, indices, data, r_work, u_work,
+           dp, dv, dx, dm, dn) -> None:
+    """One RK stage: the derivatives of the joint state at (t, p, v, x, m, n)."""
+    if sampled:
+        _chaos_rhs(prm, x, m, n, held_r, dx, dm, dn)
+        if moving:
+            _motion_rhs(v, held_u, dp, dv)
+    else:
+        _received(prm, p, x, moving, beta, use_beta, edges, owner, bounds, a, indptr, indices,
+                  data, r_work)
+        _chaos_rhs(prm, x, m, n, r_work, dx, dm, dn)
+        if moving:
+            _control(prm, t, p, v, push, offsets, waypoints, u_work)
+            _motion_rhs(v, u_work, dp, dv)
+
+
+@njit(cache=True, inline='always')
+def _motion_rhs(v: np.ndarray, u: np.ndarray, dp: np.ndarray, dv: np.ndarray) -> None:
+    for i in range(v.shape[0]):
+        dp[i, 0], dp[i, 1] = v[i, 0], v[i, 1]
+        dv[i, 0], dv[i, 1] = u[i, 0], u[i, 1]
+
+
+@njit(cache=True)
+def _views(y: np.ndarray, count: int, dim: int):
+    """(p, v, x, m, n) as views into the flat joint state ``y``."""
+    o1, o2, o3, o4 = 2 * count, 4 * count, (4 + dim) * count, (5 + dim) * count
+    return (y[:o1].reshape((count, 2)), y[o1:o2].reshape((count, 2)),
+            y[o2:o3].reshape((count, dim)), y[o3:o4], y[o4:])
+
+
+@njit(cache=True)
+def advance(step0, step1, n_steps, rec_every, scan_every, exchange_every, noise_every,
+            moving, dim, prm, y, push, held_r, held_u, offsets, waypoints,
+            edges, owner, bounds, rays, noise, base_indptr, base_indices, base_data, data,
+            rec_t, rec_p, rec_v, rec_x, rec_m, rec_n, rec_r, rec_a, rec_leader, record_gains):
+    """Advance the flat joint state ``y`` over steps [step0, step1); step ``n_steps``
+    only records the final state. Mirrors ``run_reference`` step for step."""
+    dt = prm[P_DT]
+    count = push.shape[0]
+    sampled = exchange_every > 0
+    use_beta = noise.shape[0] > 0
+    beta = noise[0] if use_beta else np.zeros((1, 1))
+    if use_beta and step0 > 0:
+        beta = noise[(step0 - 1) // noise_every]
+    a = np.zeros((count, count)) if moving else np.zeros((1, 1))
+    p, v, x, m, n = _views(y, count, dim)
+    ks = np.zeros((4, y.shape[0]))  # static platforms: dp = dv = 0 stay zero
+    tmp = np.empty_like(y)
+    # views are made once: building them inside the step loop costs more than the physics
+    sp, sv, sx, sm, sn = _views(tmp, count, dim)
+    k0, k1, k2, k3 = (_views(ks[0], count, dim), _views(ks[1], count, dim),
+                      _views(ks[2], count, dim), _views(ks[3], count, dim))
+    f0, f1, f2, f3 = ks[0], ks[1], ks[2], ks[3]
+    ny = y.shape[0]
+    r_work = np.zeros(count)
+    u_work = np.zeros((count, 2))
+    for step in range(step0, min(step1, n_steps + 1)):
+        t = step * dt
+        if moving and step % scan_every == 0:
+            _repulsion(prm, p, v, edges, owner, bounds, rays, push)
+        if use_beta and step % noise_every == 0:
+            beta = noise[step // noise_every]
+            if not moving:
+                for i in range(count):
+                    for kk in range(base_indptr[i], base_indptr[i + 1]):
+                        data[kk] = base_data[kk] * max(1.0 + beta[i, base_indices[kk]], 0.0)
+        if sampled and step % exchange_every == 0:
+            _received(prm, p, x, moving, beta, use_beta, edges, owner, bounds, a,
+                      base_indptr, base_indices, data, held_r)
+            if moving:
+                _control(prm, t, p, v, push, offsets, waypoints, held_u)
+        if step % rec_every == 0:
+            k = step // rec_every
+            _received(prm, p, x, moving, beta, use_beta, edges, owner, bounds, a,
+                      base_indptr, base_indices, data, r_work)
+            rec_t[k] = t
+            rec_p[k] = p
+            rec_v[k] = v
+            rec_x[k] = x
+            rec_m[k] = m
+            rec_n[k] = n
+            if sampled:
+                rec_r[k] = held_r
+            else:
+                rec_r[k] = r_work
+            if record_gains:
+                if moving:
+                    rec_a[k] = a
+                else:
+                    rec_a[k] = 0.0
+                    for i in range(count):
+                        for kk in range(base_indptr[i], base_indptr[i + 1]):
+                            rec_a[k, i, base_indices[kk]] = data[kk]
+            if moving:
+                rec_leader[k, 0], rec_leader[k, 1] = _leader(t, waypoints)
+        if step == n_steps:
+            break
+        # RK4, unrolled: selecting stage buffers at run time costs more than the physics
+        for q in range(ny):
+            tmp[q] = y[q]
+        _stage(prm, t, sampled, moving, sp, sv, sx, sm, sn, held_r, held_u, push, offsets,
+               waypoints, beta, use_beta, edges, owner, bounds, a, base_indptr, base_indices,
+               data, r_work, u_work, k0[0], k0[1], k0[2], k0[3], k0[4])
+        for q in range(ny):
+            tmp[q] = y[q] + (0.5 * dt) * f0[q]
+        _stage(prm, t + 0.5 * dt, sampled, moving, sp, sv, sx, sm, sn, held_r, held_u, push,
+               offsets,
+               waypoints, beta, use_beta, edges, owner, bounds, a, base_indptr, base_indices,
+               data, r_work, u_work, k1[0], k1[1], k1[2], k1[3], k1[4])
+        for q in range(ny):
+            tmp[q] = y[q] + (0.5 * dt) * f1[q]
+        _stage(prm, t + 0.5 * dt, sampled, moving, sp, sv, sx, sm, sn, held_r, held_u, push,
+               offsets,
+               waypoints, beta, use_beta, edges, owner, bounds, a, base_indptr, base_indices,
+               data, r_work, u_work, k2[0], k2[1], k2[2], k2[3], k2[4])
+        for q in range(ny):
+            tmp[q] = y[q] + dt * f2[q]
+        _stage(prm, t + dt, sampled, moving, sp, sv, sx, sm, sn, held_r, held_u, push,
+               offsets,
+               waypoints, beta, use_beta, edges, owner, bounds, a, base_indptr, base_indices,
+               data, r_work, u_work, k3[0], k3[1], k3[2], k3[3], k3[4])
+        for q in range(ny):
+            y[q] = y[q] + (dt / 6.0) * (f0[q] + 2.0 * f1[q] + 2.0 * f2[q] + f3[q])
+        for i in range(count):
+            if n[i] < N_FLOOR:
+                m[i] *= RESCALE
+                n[i] *= RESCALE
+    return 0
+
+
+# --------------------------------------------------------------------------- driver
+
+
+def _parameters(setup) -> np.ndarray:
+    sc = setup.scenario
+    prm = np.zeros(N_PARAMS)
+    prm[P_DT] = sc.dt
+    prm[P_GAMMA], prm[P_NU] = sc.estimator.gamma, sc.estimator.nu
+    prm[P_CLAMP] = 1.0 if sc.estimator.clamp else 0.0
+    prm[P_TAU], prm[P_RANGE], prm[P_DMIN] = (sc.channel.tau, sc.channel.range_max,
+                                             sc.channel.min_distance)
+    prm[P_O0], prm[P_O1], prm[P_O2] = sc.oscillator.params()
+    prm[P_KIND] = sc.oscillator.kind
+    if sc.motion is not None:
+        mo = sc.motion
+        prm[P_FOV], prm[P_MAXR], prm[P_NRAYS] = (mo.sensor.fov_deg, mo.sensor.max_range,
+                                                 mo.sensor.n_rays)
+        prm[P_ETA], prm[P_RHO0], prm[P_DAMP], prm[P_AMAX] = (mo.eta, mo.rho0, mo.damping,
+                                                             mo.accel_max)
+        prm[P_AMP], prm[P_LEN] = mo.leader.amplitude, mo.leader.length
+    return prm
+
+
+def _csr(base: np.ndarray | None, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    if base is None:
+        return np.zeros(count + 1, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    rows, cols = np.nonzero(base)
+    indptr = np.zeros(count + 1, np.int64)
+    np.add.at(indptr, rows + 1, 1)
+    return np.cumsum(indptr), cols.astype(np.int64), base[rows, cols].copy()
+
+
+def _full_scan(sc) -> np.ndarray:
+    """Ray directions of a full 360° scan, computed exactly as the reference computes them."""
+    from .motion import ray_directions
+
+    if sc.motion is None or sc.motion.sensor.fov_deg < 360.0:
+        return np.zeros((1, 2))
+    return np.ascontiguousarray(ray_directions(np.zeros((1, 2)), sc.motion.sensor)[0])
+
+
+def run_compiled(setup, *, progress=None, record_gains: bool = True):
+    """Run ``setup`` through the compiled kernel; returns a ``Trace`` like the reference."""
+    from .simulate import Trace, _check_finite, State
+
+    sc = setup.scenario
+    count, dim = sc.n_agents, sc.oscillator.dim
+    init = setup.initial
+    y = np.concatenate([init.p.ravel(), init.v.ravel(), init.x.ravel(), init.m, init.n])
+    n_records = setup.n_steps // setup.record_every + 1
+    rec = {
+        "t": np.zeros(n_records), "p": np.zeros((n_records, count, 2)),
+        "v": np.zeros((n_records, count, 2)), "x": np.zeros((n_records, count, dim)),
+        "m": np.zeros((n_records, count)), "n": np.zeros((n_records, count)),
+        "r": np.zeros((n_records, count)),
+        "gains": np.zeros((n_records, count, count) if record_gains else (1, 1, 1)),
+        "leader": np.zeros((n_records, 2)),
+    }
+    obstacles = sc.obstacles
+    edges = np.ascontiguousarray(obstacles.edges, dtype=float).reshape(-1, 4)
+    owner = np.ascontiguousarray(obstacles.owner, dtype=np.int64)
+    bounds = np.ascontiguousarray(obstacles.bounds, dtype=float).reshape(-1, 4)
+    waypoints = (sc.motion.leader.array() if sc.motion is not None else np.zeros((1, 3)))
+    indptr, indices, base_data = _csr(setup.base_gains, count)
+    noise = setup.noise if setup.noise is not None else np.zeros((0, 1, 1))
+    args = (setup.n_steps, setup.record_every, max(setup.scan_every, 1), setup.exchange_every,
+            max(setup.noise_every, 1), setup.moving, dim, _parameters(setup), y,
+            np.zeros((count, 2)), np.zeros(count), np.zeros((count, 2)),
+            np.ascontiguousarray(setup.offsets), np.ascontiguousarray(waypoints),
+            edges, owner, bounds, _full_scan(sc), np.ascontiguousarray(noise), indptr, indices,
+            base_data,
+            base_data.copy(), rec["t"], rec["p"], rec["v"], rec["x"], rec["m"], rec["n"],
+            rec["r"], rec["gains"], rec["leader"], record_gains)
+    started = time.perf_counter()
+    chunk = max(1, setup.n_steps // 100)
+    for step0 in range(0, setup.n_steps + 1, chunk):
+        advance(step0, step0 + chunk, *args)
+        done = min(step0 + chunk, setup.n_steps)
+        p, v, x = y[:2 * count], y[2 * count:4 * count], y[4 * count:(4 + dim) * count]
+        _check_finite(State(p, v, x, y[(4 + dim) * count:(5 + dim) * count],
+                            y[(5 + dim) * count:]), done * sc.dt)
+        if progress is not None:
+            progress(done, setup.n_steps)
+    wall = time.perf_counter() - started
+    if sc.motion is None:
+        rec["leader"] = None
+    return Trace(sc, **rec, backend="numba", wall_time=wall)
+
+
+def compile_all() -> float:
+    """Force compilation (or loading from numba's on-disk cache); returns seconds spent."""
+    started = time.perf_counter()
+    numba.config  # noqa: B018  (import side effect only)
+    return time.perf_counter() - started

@@ -1,0 +1,312 @@
+"""The in-process simulator: all N agents as arrays, one fixed-step RK4 loop.
+
+Theory of operation
+-------------------
+The joint state is (p, v, x, m, n): positions and velocities of the platforms,
+oscillator states and the estimator's two averages. Each step of length dt is
+one classical RK4 step of the joint system. What is re-evaluated inside a step
+depends on the coupling mode:
+
+* **continuous** — the gains A(p) and the received signal r = A·H(x) are
+  recomputed at every RK stage, as are the leader attraction and damping; this
+  is the paper's model.
+* **sampled** — at every exchange (every k steps) the gains, r and the control
+  command u are computed once and held for the k steps; this is exactly what
+  the distributed swarm does, where r arrives as a message each exchange period
+  and the vehicle flies the last setpoint until the next one.
+
+In both modes the range finder sweeps every ``sensor.period`` and its repulsion
+F_O is held between sweeps (a scanner has a scan rate), and shadowing noise β
+is redrawn every ``channel.noise_period``. The order of the per-step updates
+(sweep, noise, exchange, record, step) is the contract the compiled kernel
+(:mod:`chaoslink.kernel`) follows, so both give the same trajectories.
+
+The recorded ``Trace`` holds the state every ``record_interval``, the signal r
+each agent had at that time and the true gains A at that time.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from . import estimator as est_mod
+from .channel import gains as channel_gains
+from .channel import true_sigma
+from .errors import SimulationError
+from .integrate import rk4_step
+from .motion import control, leader_center, repulsion, scan
+from .oscillators import attractor_samples, output
+from .scenario import Scenario
+
+Progress = Callable[[int, int], None]
+
+
+class State(NamedTuple):
+    """The joint state: p, v (N, 2); x (N, dim); m, n (N,)."""
+
+    p: np.ndarray
+    v: np.ndarray
+    x: np.ndarray
+    m: np.ndarray
+    n: np.ndarray
+
+
+@dataclass(frozen=True)
+class Setup:
+    """A scenario turned into arrays: initial state, step counts and noise draws."""
+
+    scenario: Scenario
+    initial: State
+    offsets: np.ndarray
+    n_steps: int
+    record_every: int
+    scan_every: int
+    exchange_every: int
+    noise_every: int
+    base_gains: np.ndarray | None = None
+    noise: np.ndarray | None = None
+
+    @property
+    def moving(self) -> bool:
+        return self.scenario.motion is not None
+
+
+def prepare(scenario: Scenario) -> Setup:
+    """Draw every random quantity of the run from one generator seeded by the scenario."""
+    rng = np.random.default_rng(scenario.seed)
+    agents = scenario.agents
+    count = agents.count
+    x0 = _initial_oscillators(scenario, rng)
+    p0 = np.array(agents.positions, dtype=float)
+    if agents.jitter > 0:
+        p0 = p0 + rng.uniform(-agents.jitter, agents.jitter, size=p0.shape)
+    v0 = (np.zeros((count, 2)) if agents.velocities is None
+          else np.array(agents.velocities, dtype=float))
+    offsets = (np.zeros((count, 2)) if agents.offsets is None
+               else np.array(agents.offsets, dtype=float))
+    n_steps = scenario.steps("duration", scenario.duration)
+    exchange = scenario.exchange_steps
+    motion = scenario.motion
+    scan_every = scenario.steps("motion.sensor.period", motion.sensor.period) if motion else 0
+    noise_every = 0
+    noise = None
+    if scenario.channel.noise_std > 0:
+        noise_every = scenario.steps("channel.noise_period", scenario.channel.noise_period)
+        draws = n_steps // noise_every + 1
+        noise = _noise_table(rng, draws, count, scenario.channel.noise_std)
+    base = None if motion else channel_gains(p0, scenario.obstacles, scenario.channel)
+    initial = State(p0, v0, x0, agents.initial_m(), agents.initial_n())
+    return Setup(scenario, initial, offsets, n_steps,
+                 scenario.steps("record_interval", scenario.record_interval),
+                 scan_every, exchange, noise_every, base, noise)
+
+
+def _initial_oscillators(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
+    agents, osc = scenario.agents, scenario.oscillator
+    if agents.x0 == "attractor":
+        return attractor_samples(osc, agents.count, rng)
+    if agents.x0 == "near":
+        centre = attractor_samples(osc, 1, rng)[0]
+        return centre + rng.normal(0.0, agents.x0_spread, size=(agents.count, osc.dim))
+    return np.array(agents.x0, dtype=float)
+
+
+def _noise_table(rng: np.random.Generator, draws: int, count: int, std: float) -> np.ndarray:
+    """(draws, N, N) symmetric relative perturbations β, one matrix per noise period."""
+    i, j = np.triu_indices(count, k=1)
+    table = np.zeros((draws, count, count))
+    values = rng.normal(0.0, std, size=(draws, len(i)))
+    table[:, i, j] = values
+    table[:, j, i] = values
+    return table
+
+
+@dataclass
+class Trace:
+    """What a run produced, sampled every ``record_interval``.
+
+    ``t`` (T,); ``p``, ``v`` (T, N, 2); ``x`` (T, N, dim); ``m``, ``n``, ``r`` (T, N);
+    ``gains`` (T, N, N) the true A at each sample; ``leader`` (T, 2) or None.
+    """
+
+    scenario: Scenario
+    t: np.ndarray
+    p: np.ndarray
+    v: np.ndarray
+    x: np.ndarray
+    m: np.ndarray
+    n: np.ndarray
+    r: np.ndarray
+    gains: np.ndarray
+    leader: np.ndarray | None
+    backend: str = "numpy"
+    wall_time: float = 0.0
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def h(self) -> np.ndarray:
+        return self.x[..., 0]
+
+    @property
+    def sigma(self) -> np.ndarray:
+        return est_mod.sigma(self.m, self.n, self.scenario.estimator)
+
+    @property
+    def sigma_true(self) -> np.ndarray:
+        return true_sigma(self.gains)
+
+    @property
+    def isolated(self) -> np.ndarray:
+        return est_mod.isolated(self.r)
+
+    @property
+    def rho(self) -> np.ndarray:
+        """ρ = H(x)/r; NaN-free: 0 where the agent receives nothing (see ``isolated``)."""
+        safe = np.where(self.r == 0.0, 1.0, self.r)
+        return np.where(self.r == 0.0, 0.0, self.h / safe)
+
+    @property
+    def neighbours(self) -> np.ndarray:
+        """(T, N) ground-truth neighbour count: links with a non-zero gain."""
+        return (self.gains > 0).sum(axis=-1)
+
+
+class _Held(NamedTuple):
+    """Quantities held between their updates (see the module docstring)."""
+
+    push: np.ndarray
+    beta: np.ndarray | None
+    a: np.ndarray | None
+    r: np.ndarray
+    u: np.ndarray
+
+
+def run_reference(setup: Setup, *, progress: Progress | None = None) -> Trace:
+    """The readable NumPy simulator; the compiled kernel must reproduce it."""
+    sc = setup.scenario
+    dt = sc.dt
+    count = sc.n_agents
+    state = setup.initial
+    zeros = np.zeros((count, 2))
+    held = _Held(zeros, None, setup.base_gains, np.zeros(count), zeros)
+    n_records = setup.n_steps // setup.record_every + 1
+    rec = _allocate(n_records, count, sc.oscillator.dim, setup.moving)
+    started = time.perf_counter()
+    report = max(1, setup.n_steps // 200)
+    for step in range(setup.n_steps + 1):
+        t = step * dt
+        held = _update_held(setup, step, t, state, held)
+        if step % setup.record_every == 0:
+            _record(rec, step // setup.record_every, setup, t, state, held)
+        if step == setup.n_steps:
+            break
+        state = rk4_step(_field(setup, held), t, state, dt)
+        state = state._replace(**dict(zip(("m", "n"), est_mod.renormalize(state.m, state.n))))
+        if progress is not None and (step + 1) % report == 0:
+            _check_finite(state, t + dt)
+            progress(step + 1, setup.n_steps)
+    _check_finite(state, setup.n_steps * dt)
+    return Trace(sc, **rec, backend="numpy", wall_time=time.perf_counter() - started)
+
+
+def _update_held(setup: Setup, step: int, t: float, state: State, held: _Held) -> _Held:
+    sc = setup.scenario
+    if setup.moving and step % setup.scan_every == 0:
+        ranges, directions = scan(state.p, state.v, sc.motion.sensor, sc.obstacles)
+        held = held._replace(push=repulsion(ranges, directions, sc.motion))
+    if setup.noise is not None and step % setup.noise_every == 0:
+        beta = setup.noise[step // setup.noise_every]
+        held = held._replace(beta=beta)
+        if not setup.moving:
+            held = held._replace(a=setup.base_gains * np.maximum(1.0 + beta, 0.0))
+    if setup.exchange_every and step % setup.exchange_every == 0:
+        a = _gains_now(setup, state.p, held)
+        u = (control(t, state.p, state.v, held.push, setup.offsets, sc.motion)
+             if setup.moving else held.u)
+        held = held._replace(r=a @ output(state.x), u=u)
+    return held
+
+
+def _gains_now(setup: Setup, p: np.ndarray, held: _Held) -> np.ndarray:
+    if not setup.moving:
+        return held.a
+    sc = setup.scenario
+    return channel_gains(p, sc.obstacles, sc.channel, held.beta)
+
+
+def _field(setup: Setup, held: _Held) -> Callable[[float, State], State]:
+    sc = setup.scenario
+    zeros = np.zeros_like(setup.initial.p)
+
+    def f(t: float, s: State) -> State:
+        if setup.exchange_every:
+            r, u = held.r, held.u
+        else:
+            r = _gains_now(setup, s.p, held) @ output(s.x)
+            u = (control(t, s.p, s.v, held.push, setup.offsets, sc.motion)
+                 if setup.moving else zeros)
+        dx, dm, dn = est_mod.rhs(sc.oscillator, sc.estimator, s.x, s.m, s.n, r)
+        return State(s.v if setup.moving else zeros, u if setup.moving else zeros, dx, dm, dn)
+
+    return f
+
+
+def _allocate(n_records: int, count: int, dim: int, moving: bool) -> dict[str, np.ndarray | None]:
+    return {
+        "t": np.zeros(n_records),
+        "p": np.zeros((n_records, count, 2)),
+        "v": np.zeros((n_records, count, 2)),
+        "x": np.zeros((n_records, count, dim)),
+        "m": np.zeros((n_records, count)),
+        "n": np.zeros((n_records, count)),
+        "r": np.zeros((n_records, count)),
+        "gains": np.zeros((n_records, count, count)),
+        "leader": np.zeros((n_records, 2)) if moving else None,
+    }
+
+
+def _record(rec: dict, k: int, setup: Setup, t: float, state: State, held: _Held) -> None:
+    a = _gains_now(setup, state.p, held)
+    rec["t"][k] = t
+    rec["p"][k], rec["v"][k], rec["x"][k] = state.p, state.v, state.x
+    rec["m"][k], rec["n"][k] = state.m, state.n
+    rec["r"][k] = held.r if setup.exchange_every else a @ output(state.x)
+    rec["gains"][k] = a
+    if rec["leader"] is not None:
+        rec["leader"][k] = leader_center(t, setup.scenario.motion.leader)
+
+
+def _check_finite(state: State, t: float) -> None:
+    for name, value in zip(State._fields, state):
+        bad = ~np.isfinite(value)
+        if bad.any():
+            agent = int(np.argwhere(bad)[0][0])
+            raise SimulationError(f"the state {name} of agent {agent} became non-finite by "
+                                  f"t = {t:g}", t=t, agent=agent)
+
+
+def simulate(scenario: Scenario, *, backend: str = "auto",
+             progress: Progress | None = None) -> Trace:
+    """Run ``scenario`` in process. ``backend``: "numba", "numpy" or "auto" (numba if present)."""
+    setup = prepare(scenario)
+    if backend == "auto":
+        backend = "numba" if _numba_available() else "numpy"
+    if backend == "numpy":
+        return run_reference(setup, progress=progress)
+    if backend == "numba":
+        from .kernel import run_compiled
+        return run_compiled(setup, progress=progress)
+    raise ValueError(f"unknown backend {backend!r}: use 'numba', 'numpy' or 'auto'")
+
+
+def _numba_available() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True

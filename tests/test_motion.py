@@ -1,0 +1,74 @@
+import numpy as np
+import pytest
+
+from chaoslink import Leader, Motion, Obstacles, RangeSensor, ScenarioError
+from chaoslink.motion import attraction, clip_norm, control, leader_center, repulsion, scan
+
+WALL = Obstacles((np.array([[5.0, -50.0], [6.0, -50.0], [6.0, 50.0], [5.0, 50.0]]),))
+
+
+def test_leader_interpolates_and_holds_at_the_ends():
+    leader = Leader(waypoints=((0.0, 0.0, 0.0), (10.0, 10.0, 20.0), (20.0, 10.0, 0.0)))
+    np.testing.assert_allclose(leader_center(5.0, leader), [5.0, 10.0])
+    np.testing.assert_allclose(leader_center(15.0, leader), [10.0, 10.0])
+    np.testing.assert_allclose(leader_center(-3.0, leader), [0.0, 0.0])
+    np.testing.assert_allclose(leader_center(99.0, leader), [10.0, 0.0])
+
+
+def test_attraction_is_minus_the_gradient_of_the_paper_potential():
+    leader = Leader(amplitude=32.0, length=800.0)
+    c = np.array([[3.0, -2.0]])
+    p = np.array([[10.0, 4.0]])
+
+    def zeta(q):
+        return -leader.amplitude / 2 * np.exp(-np.sum((q - c) ** 2) / leader.length)
+
+    h = 1e-6
+    grad = np.array([(zeta(p + [[h, 0]]) - zeta(p - [[h, 0]])) / (2 * h),
+                     (zeta(p + [[0, h]]) - zeta(p - [[0, h]])) / (2 * h)])
+    np.testing.assert_allclose(attraction(p, c, leader)[0], -grad, rtol=1e-6)
+
+
+def test_scan_sees_only_what_is_in_range():
+    sensor = RangeSensor(n_rays=72, max_range=8.0)
+    p = np.array([[0.0, 0.0], [-10.0, 0.0]])
+    ranges, dirs = scan(p, np.zeros((2, 2)), sensor, WALL)
+    assert ranges[0].min() == pytest.approx(5.0 / np.cos(np.deg2rad(2.5)))  # nearest ray
+    assert np.all(ranges[1] == 8.0)  # the wall is 15 away: unknown to this robot
+
+
+def test_partial_field_of_view_follows_the_velocity():
+    sensor = RangeSensor(n_rays=36, fov_deg=90.0, max_range=8.0)
+    p = np.zeros((1, 2))
+    toward, _ = scan(p, np.array([[1.0, 0.0]]), sensor, WALL)
+    away, _ = scan(p, np.array([[-1.0, 0.0]]), sensor, WALL)
+    assert toward.min() < 6.0 and np.all(away == 8.0)
+
+
+def test_repulsion_is_the_paper_force_from_the_nearest_return():
+    motion = Motion(eta=2.0, rho0=3.0, sensor=RangeSensor(max_range=8.0))
+    sensor = motion.sensor
+    p = np.array([[3.0, 0.0], [0.0, 0.0]])
+    ranges, dirs = scan(p, np.zeros((2, 2)), sensor, WALL)
+    push = repulsion(ranges, dirs, motion)
+    rho = ranges[0].min()
+    expected = 2.0 * (1 / rho - 1 / 3.0) / rho ** 2
+    assert np.linalg.norm(push[0]) == pytest.approx(expected)
+    assert push[0, 0] < 0  # away from the wall
+    np.testing.assert_array_equal(push[1], [0.0, 0.0])  # 5 away: beyond rho0
+
+
+def test_control_combines_the_terms_and_clips():
+    motion = Motion(leader=Leader(waypoints=((0.0, 0.0, 0.0),)), damping=0.5, accel_max=1.0)
+    p, v = np.array([[0.0, 0.0]]), np.array([[0.2, 0.0]])
+    u = control(0.0, p, v, np.zeros((1, 2)), np.zeros((1, 2)), motion)
+    np.testing.assert_allclose(u, [[-0.1, 0.0]])  # only the damping: the robot sits on its slot
+    big = clip_norm(np.array([[30.0, 40.0]]), 1.0)
+    np.testing.assert_allclose(big, [[0.6, 0.8]])
+
+
+def test_motion_validation():
+    with pytest.raises(ScenarioError, match="rho0"):
+        Motion(rho0=20.0, sensor=RangeSensor(max_range=8.0))
+    with pytest.raises(ScenarioError, match="waypoints"):
+        Leader(waypoints=((0.0, 0.0, 0.0), (0.0, 1.0, 1.0)))
