@@ -1,0 +1,58 @@
+"""The command line, run as a user runs it (a real subprocess)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+
+def _run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "chaoslink.cli", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=600)
+
+
+def test_scenarios_lists_the_builtins():
+    out = _run("scenarios")
+    assert out.returncode == 0
+    assert "five-robots" in out.stdout and "static-five" in out.stdout
+
+
+def test_simulate_then_inspect(tmp_path):
+    out = _run("simulate", "static-five", "--duration", "30", "--seed", "3",
+               "--out", str(tmp_path), "--no-progress")
+    assert out.returncode == 0, out.stderr
+    assert "sync time" in out.stdout and "rerun " in out.stdout
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["seed"] == 3 and summary["duration"] == 30.0
+    insp = _run("inspect", str(tmp_path), "--json", "--plot", str(tmp_path / "plot.png"))
+    assert insp.returncode == 0, insp.stderr
+    assert json.loads(insp.stdout.split("\nplot")[0]) == summary
+    assert (tmp_path / "plot.png").stat().st_size > 10_000
+
+
+def test_simulate_with_an_exchange_period_is_sampled(tmp_path):
+    out = _run("simulate", "static-five", "--duration", "10", "--exchange-period", "0.05",
+               "--out", str(tmp_path), "--no-progress")
+    assert out.returncode == 0, out.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["coupling"] == "sampled" and summary["exchange_period"] == 0.05
+
+
+def test_errors_are_one_clear_line_and_exit_2(tmp_path):
+    out = _run("simulate", "five-robot")
+    assert out.returncode == 2 and "unknown scenario" in out.stderr and "five-robots" in out.stderr
+    assert "Traceback" not in out.stderr
+    out = _run("simulate", "static-five", "--dt", "0.3")
+    assert out.returncode == 2 and "dt" in out.stderr
+    bad = tmp_path / "bad.toml"
+    bad.write_text("version = 1\nname = 'x'\n[agents]\npositions = [[0, 0]]\n")
+    out = _run("simulate", str(bad))
+    assert out.returncode == 2 and str(bad) in out.stderr and "agents.positions" in out.stderr
+    out = _run("inspect", str(tmp_path))
+    assert out.returncode == 2 and "expected one .rrd" in out.stderr
+
+
+def test_the_entry_point_is_installed():
+    exe = Path(sys.executable).parent / "chaoslink"
+    out = subprocess.run([str(exe), "--help"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "simulate" in out.stdout

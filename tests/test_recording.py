@@ -1,0 +1,97 @@
+"""The recording contract: layout, reading back, the summary reproduced, the viewer."""
+
+import dataclasses
+import importlib.util
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from chaoslink import RecordingError, load, simulate
+from chaoslink.recording import read
+from chaoslink.runs import build_summary, summary_from_recording, write_run
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory, five_robots_trace):
+    out = tmp_path_factory.mktemp("run")
+    summary = build_summary(five_robots_trace)
+    text = (ROOT / "chaoslink" / "scenarios" / "five-robots.toml").read_text()
+    write_run(out, five_robots_trace, summary, scenario_text=text, overrides={})
+    return out
+
+
+def test_summary_has_the_contract_keys(run_dir):
+    summary = json.loads((run_dir / "summary.json").read_text())
+    for key in ("scenario", "seed", "duration", "dt", "coupling", "exchange_period", "mode",
+                "sync_time", "events", "event_precision", "event_recall",
+                "sigma_rel_error_median", "version"):
+        assert key in summary, key
+    assert summary["mode"] == "simulate" and summary["coupling"] == "continuous"
+    assert all(set(e) >= {"t", "agent", "kind"} for e in summary["events"])
+
+
+def test_inspect_reproduces_the_summary_from_the_rrd_alone(run_dir):
+    written = json.loads((run_dir / "summary.json").read_text())
+    assert summary_from_recording(run_dir) == written
+
+
+def test_the_layout_holds_what_the_trace_held(run_dir, five_robots_trace):
+    recorded = read(next(run_dir.glob("*.rrd")))
+    s = recorded.samples
+    np.testing.assert_array_equal(s.x, five_robots_trace.x)
+    np.testing.assert_array_equal(s.sigma, five_robots_trace.sigma)
+    np.testing.assert_array_equal(s.gains, five_robots_trace.gains)
+    assert recorded.properties["scenario"] == "five-robots"
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert len(recorded.events) == len(summary["events"])
+
+
+def test_overrides_travel_with_the_recording(tmp_path):
+    sc = dataclasses.replace(load("static-five"), duration=15.0, seed=9)
+    trace = simulate(sc)
+    text = (ROOT / "chaoslink" / "scenarios" / "static-five.toml").read_text()
+    write_run(tmp_path, trace, build_summary(trace), scenario_text=text,
+              overrides={"duration": 15.0, "seed": 9})
+    again = summary_from_recording(tmp_path)
+    assert again["seed"] == 9 and again["duration"] == 15.0
+    assert again == json.loads((tmp_path / "summary.json").read_text())
+
+
+def test_a_foreign_or_broken_file_is_a_recording_error(tmp_path):
+    junk = tmp_path / "junk.rrd"
+    junk.write_bytes(b"not a recording at all")
+    with pytest.raises(RecordingError):
+        read(junk)
+    import rerun as rr
+
+    foreign = tmp_path / "foreign.rrd"
+    rec = rr.RecordingStream("someone-else")
+    rec.save(str(foreign))
+    rec.log("x", rr.Scalars(1.0))
+    rec.flush()
+    rec.disconnect()
+    with pytest.raises(RecordingError, match="not a chaoslink recording"):
+        read(foreign)
+
+
+def _viewer_stack() -> str | None:
+    if shutil.which("xvfb-run") is None:
+        return "xvfb-run is not installed (Debian: xvfb mesa-vulkan-drivers)"
+    if not Path("/usr/share/vulkan/icd.d").exists():
+        return "no Vulkan driver (Debian: mesa-vulkan-drivers)"
+    return None
+
+
+@pytest.mark.display
+@pytest.mark.skipif(_viewer_stack() is not None, reason=str(_viewer_stack()))
+def test_the_default_blueprint_renders_in_the_viewer(run_dir, tmp_path):
+    spec = importlib.util.spec_from_file_location("screenshot", ROOT / "tools" / "screenshot.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    shot = tool.screenshot(next(run_dir.glob("*.rrd")), tmp_path / "shot.png", "1400x900")
+    assert tool.colour_bins(shot) >= 5
