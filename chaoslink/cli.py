@@ -91,16 +91,23 @@ def _simulate(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     with _progress(console, not args.no_progress, f"simulating {scenario.name}") as update:
         trace = simulate(scenario, backend=args.backend, progress=update)
+    integrated = time.perf_counter() - started
     summary = build_summary(trace)
     files = write_run(out, trace, summary, scenario_text=_source_text(args.scenario),
-                      overrides=overrides)
+                      overrides=overrides, wall_time=integrated)
     total = time.perf_counter() - started
     _print_summary(summary)
     print(f"\nrecording  {files.recording}\nsummary    {files.summary}")
-    print(f"open it    rerun {files.recording}")
-    print(f"wall time  {trace.wall_time:.2f} s integrating ({trace.backend}), "
+    print(f"open it    {_rerun_command()} {files.recording}")
+    print(f"wall time  {integrated:.2f} s simulating ({trace.backend}), "
           f"{total:.2f} s in all")
     return 0
+
+
+def _rerun_command() -> str:
+    """The viewer installed beside this interpreter (pip puts it in the same bin/)."""
+    beside = Path(sys.executable).parent / "rerun"
+    return str(beside) if beside.exists() else "rerun"
 
 
 def _source_text(name_or_path: str) -> str:
@@ -128,8 +135,11 @@ class _progress:
                             TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(),
                             console=self.console, transient=True)
         self.bar.start()
-        self.task = self.bar.add_task(self.label, total=1.0)
-        return lambda done, total: self.bar.update(self.task, completed=done / total)
+        # the first chunk of a first run includes compiling the numba kernel
+        self.task = self.bar.add_task(f"{self.label} (a first run compiles the kernel, ~20 s)",
+                                      total=1.0)
+        return lambda done, total: self.bar.update(self.task, completed=done / total,
+                                                   description=self.label)
 
     def __exit__(self, *exc) -> None:
         if self.enabled:

@@ -15,13 +15,10 @@ edges are tested.
 from __future__ import annotations
 
 import math
-import time
 
-import numba
 import numpy as np
 from numba import njit
 
-from .channel import true_sigma  # noqa: F401  (re-exported for symmetry with simulate)
 from .estimator import N_FLOOR, RESCALE
 from .oscillators import HARMONIC, LORENZ
 
@@ -465,7 +462,6 @@ def run_compiled(setup, *, progress=None, record_gains: bool = True):
             base_data,
             base_data.copy(), rec["t"], rec["p"], rec["v"], rec["x"], rec["m"], rec["n"],
             rec["r"], rec["gains"], rec["leader"], record_gains)
-    started = time.perf_counter()
     chunk = max(1, setup.n_steps // 100)
     for step0 in range(0, setup.n_steps + 1, chunk):
         advance(step0, step0 + chunk, *args)
@@ -475,14 +471,6 @@ def run_compiled(setup, *, progress=None, record_gains: bool = True):
                             y[(5 + dim) * count:]), done * sc.dt)
         if progress is not None:
             progress(done, setup.n_steps)
-    wall = time.perf_counter() - started
     if sc.motion is None:
         rec["leader"] = None
-    return Trace(sc, **rec, backend="numba", wall_time=wall)
-
-
-def compile_all() -> float:
-    """Force compilation (or loading from numba's on-disk cache); returns seconds spent."""
-    started = time.perf_counter()
-    numba.config  # noqa: B018  (import side effect only)
-    return time.perf_counter() - started
+    return Trace(sc, **rec, backend="numba")

@@ -14,7 +14,7 @@ direction Γ is the first axis, so the coupled field is F(x) + γΓ(σr − H(x)
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar, Union
+from typing import ClassVar
 
 import numpy as np
 
@@ -130,7 +130,7 @@ class Harmonic:
         return np.array([-8.0, -8.0]), np.array([8.0, 8.0])
 
 
-Oscillator = Union[Rossler, Lorenz, Harmonic]
+Oscillator = Rossler | Lorenz | Harmonic
 OSCILLATORS: dict[str, type] = {cls.name: cls for cls in (Rossler, Lorenz, Harmonic)}
 
 

@@ -54,6 +54,7 @@ class RunInfo:
     overrides: dict
     mode: str
     version: str
+    wall_time: float = 0.0
 
 
 def _times(t: np.ndarray) -> rr.TimeColumn:
@@ -108,7 +109,7 @@ def write(path: Path, trace: Any, summary: dict, info: RunInfo) -> str:
         overrides=json.dumps(info.overrides, sort_keys=True), mode=info.mode,
         version=info.version, seed=trace.scenario.seed, dt=trace.scenario.dt,
         duration=trace.scenario.duration, record_interval=trace.scenario.record_interval,
-        backend=trace.backend, wall_time=trace.wall_time))
+        backend=trace.backend, wall_time=info.wall_time))
     _world(rec, trace)
     _vehicles(rec, trace)
     _events(rec, summary["events"])

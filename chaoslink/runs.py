@@ -49,11 +49,11 @@ class RunFiles:
 
 
 def write_run(out_dir: Path, trace: Trace, summary: dict, *, scenario_text: str,
-              overrides: dict, mode: str = "simulate") -> RunFiles:
+              overrides: dict, mode: str = "simulate", wall_time: float = 0.0) -> RunFiles:
     """Write the recording and ``summary.json`` into ``out_dir`` (created if needed)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     rrd = out_dir / f"{trace.scenario.name}.rrd"
-    info = RunInfo(trace.scenario.name, scenario_text, overrides, mode, __version__)
+    info = RunInfo(trace.scenario.name, scenario_text, overrides, mode, __version__, wall_time)
     recording_id = write(rrd, trace, summary, info)
     target = out_dir / SUMMARY
     target.write_text(json.dumps(summary, indent=2, sort_keys=False) + "\n", encoding="utf-8")

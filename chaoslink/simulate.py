@@ -27,7 +27,6 @@ each agent had at that time and the true gains A at that time.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -145,7 +144,6 @@ class Trace:
     gains: np.ndarray
     leader: np.ndarray | None
     backend: str = "numpy"
-    wall_time: float = 0.0
     extras: dict = field(default_factory=dict)
 
     @property
@@ -196,7 +194,6 @@ def run_reference(setup: Setup, *, progress: Progress | None = None) -> Trace:
     held = _Held(zeros, None, setup.base_gains, np.zeros(count), zeros)
     n_records = setup.n_steps // setup.record_every + 1
     rec = _allocate(n_records, count, sc.oscillator.dim, setup.moving)
-    started = time.perf_counter()
     report = max(1, setup.n_steps // 200)
     for step in range(setup.n_steps + 1):
         t = step * dt
@@ -211,7 +208,7 @@ def run_reference(setup: Setup, *, progress: Progress | None = None) -> Trace:
             _check_finite(state, t + dt)
             progress(step + 1, setup.n_steps)
     _check_finite(state, setup.n_steps * dt)
-    return Trace(sc, **rec, backend="numpy", wall_time=time.perf_counter() - started)
+    return Trace(sc, **rec, backend="numpy")
 
 
 def _update_held(setup: Setup, step: int, t: float, state: State, held: _Held) -> _Held:

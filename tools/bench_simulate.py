@@ -16,7 +16,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import statistics
 import subprocess
@@ -27,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from chaoslink import Channel, Scenario, load, simulate
+from chaoslink import Channel, Scenario, load
 from chaoslink import estimator as est
 from chaoslink.channel import gains
 from chaoslink.motion import control, repulsion, scan
@@ -38,16 +37,20 @@ from chaoslink.simulate import prepare
 
 
 def five_robots_once(out: Path) -> dict:
+    from chaoslink.kernel import run_compiled
+
     sc = load("five-robots")
     started = time.perf_counter()
-    trace = simulate(sc, backend="numba")
+    setup = prepare(sc)
+    prepared = time.perf_counter()
+    trace = run_compiled(setup)
     integrated = time.perf_counter()
     summary = build_summary(trace)
     summarized = time.perf_counter()
     write_run(out, trace, summary, scenario_text="", overrides={})
     done = time.perf_counter()
     return {"total": done - started, "simulate": integrated - started,
-            "kernel": trace.wall_time, "summary": summarized - integrated,
+            "kernel": integrated - prepared, "summary": summarized - integrated,
             "recording": done - summarized}
 
 
