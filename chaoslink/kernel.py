@@ -21,11 +21,28 @@ from numba import njit
 
 from .estimator import N_FLOOR, RESCALE
 from .oscillators import HARMONIC, LORENZ
+from .tracks import C_A as T_A
+from .tracks import C_B as T_B
+from .tracks import C_LAP as T_LAP
+from .tracks import C_ROT as T_ROT
+from .tracks import C_SIGN as T_SIGN
+from .tracks import C_SPEED as T_SPEED
+from .tracks import C_START as T_START
+from .tracks import C_THETA as T_THETA
+from .tracks import C_Y as T_Y
+from .tracks import C_Z as T_Z
+from .tracks import TABLE as TRACK_TABLE
 
 # Indices into the float parameter vector ``prm``.
 (P_DT, P_GAMMA, P_NU, P_CLAMP, P_TAU, P_RANGE, P_DMIN, P_FOV, P_MAXR, P_ETA, P_RHO0,
- P_DAMP, P_AMAX, P_AMP, P_LEN, P_O0, P_O1, P_O2, P_NRAYS, P_KIND) = range(20)
-N_PARAMS = 20
+ P_DAMP, P_AMAX, P_AMP, P_LEN, P_O0, P_O1, P_O2, P_NRAYS, P_KIND, P_W, P_PHID,
+ P_BLOCKED) = range(23)
+N_PARAMS = 23
+# motion kinds
+STATIC, LEADER, TRACKS, FORMATION = 0, 1, 2, 3
+KINDS = {"static": STATIC, "leader": LEADER, "tracks": TRACKS, "formation": FORMATION}
+# columns of the formation array: epsilon, drag c, omega, theta, then desired distances
+F_EPS, F_C, F_OMEGA, F_THETA, F_DESIRED = range(5)
 
 
 # --------------------------------------------------------------------------- oscillators
@@ -243,13 +260,86 @@ def _control(prm: np.ndarray, t: float, p: np.ndarray, v: np.ndarray, push: np.n
         u[i, 1] = u1 * scale
 
 
+# --------------------------------------------------------------------------- tracks, formation
+
+
+@njit(cache=True)
+def _track_positions(t: float, table: np.ndarray, p: np.ndarray, v: np.ndarray) -> None:
+    """Mirror of :func:`chaoslink.tracks.positions`."""
+    for i in range(table.shape[0]):
+        lap = table[i, T_LAP]
+        s = table[i, T_START] + table[i, T_SPEED] * t
+        u = (s % lap) / lap * TRACK_TABLE
+        k = min(int(math.floor(u)), TRACK_TABLE - 1)
+        frac = u - k
+        th0 = table[i, T_THETA + k]
+        th1 = table[i, T_THETA + k + 1]
+        sign = table[i, T_SIGN]
+        theta = sign * (th0 + frac * (th1 - th0))
+        a, b, rot = table[i, T_A], table[i, T_B], table[i, T_ROT]
+        lx, ly = a * math.cos(theta), b * math.sin(theta)
+        tx, ty = -a * math.sin(theta) * sign, b * math.cos(theta) * sign
+        cos, sin = math.cos(rot), math.sin(rot)
+        p[i, 0] = table[i, T_Y] + (cos * lx - sin * ly)
+        p[i, 1] = table[i, T_Z] + (sin * lx + cos * ly)
+        dx, dy = cos * tx - sin * ty, sin * tx + cos * ty
+        scale = table[i, T_SPEED] / math.sqrt(dx * dx + dy * dy)
+        v[i, 0] = dx * scale
+        v[i, 1] = dy * scale
+
+
+@njit(cache=True)
+def _formation_u(prm: np.ndarray, p: np.ndarray, m: np.ndarray, n: np.ndarray,
+                 form: np.ndarray, u: np.ndarray) -> None:
+    """Mirror of :func:`chaoslink.simulate.formation_command` (three agents)."""
+    clamp = prm[P_CLAMP] != 0.0
+    k = np.empty(3)
+    for i in range(3):
+        s = m[i] / n[i]
+        if clamp and s < 0.0:
+            s = 0.0
+        k[i] = 1.0 / s if s > 0 else np.nan
+    total = k[0] + k[1] + k[2]
+    a = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(3):
+            if i != j:
+                a[i, j] = (k[i] + k[j] - (total - k[i] - k[j])) / 2
+    totals = np.zeros(3)
+    for i in range(3):
+        for j in range(3):
+            if not math.isnan(a[i, j]):
+                totals[i] += a[i, j]
+    w, phi_d, tau, blocked = prm[P_W], prm[P_PHID], prm[P_TAU], prm[P_BLOCKED]
+    for i in range(3):
+        acc = 0.0
+        for j in range(3):
+            if i == j:
+                acc += 0.0
+                continue
+            floor = blocked * max(totals[i], totals[j])
+            linked = math.isfinite(a[i, j]) and a[i, j] > floor and a[i, j] > 0
+            phi = math.atan2(p[j, 1] - p[i, 1], abs(p[j, 0] - p[i, 0]))
+            term = (a[i, j] ** (-1.0 / tau)) * math.sin(phi) if linked else 0.0
+            desired = form[i, F_DESIRED + j]
+            acc += term - (desired * math.sin(phi_d) if desired > 0 else 0.0)
+        u[i, 0] = 0.0
+        u[i, 1] = (w * acc) * form[i, F_EPS]
+
+
+@njit(cache=True, inline='always')
+def _drag(t: float, form: np.ndarray, i: int) -> float:
+    c = form[i, F_C]
+    return c + 0.5 * c * math.sin(form[i, F_OMEGA] * t + form[i, F_THETA])
+
+
 # --------------------------------------------------------------------------- the loop
 
 
 @njit(cache=True)
-def _received(prm, p, x, moving, beta, use_beta, edges, owner, bounds, a, indptr, indices,
+def _received(prm, p, x, dense, beta, use_beta, edges, owner, bounds, a, indptr, indices,
               data, r) -> None:
-    if moving:
+    if dense:
         _dense_gains(prm, p, beta, use_beta, edges, owner, bounds, a)
         _dense_matvec(a, x, r)
     else:
@@ -257,21 +347,38 @@ def _received(prm, p, x, moving, beta, use_beta, edges, owner, bounds, a, indptr
 
 
 @njit(cache=True)
-def _stage(prm, t, sampled, moving, p, v, x, m, n, held_r, held_u, push, offsets, waypoints,
+def _command(prm, kind, t, p, v, m, n, push, offsets, waypoints, form, u) -> None:
+    if kind == LEADER:
+        _control(prm, t, p, v, push, offsets, waypoints, u)
+    elif kind == FORMATION:
+        _formation_u(prm, p, m, n, form, u)
+
+
+@njit(cache=True)
+def _stage(prm, t, sampled, kind, p, v, x, m, n, held_r, held_u, push, offsets, waypoints,
            beta, use_beta, edges, owner, bounds, a, indptr, indices, data, r_work, u_work,
-           dp, dv, dx, dm, dn) -> None:
+           tracks, form, pos, vel, dp, dv, dx, dm, dn) -> None:
     """One RK stage: the derivatives of the joint state at (t, p, v, x, m, n)."""
     if sampled:
         _chaos_rhs(prm, x, m, n, held_r, dx, dm, dn)
-        if moving:
-            _motion_rhs(v, held_u, dp, dv)
+        u = held_u
     else:
-        _received(prm, p, x, moving, beta, use_beta, edges, owner, bounds, a, indptr, indices,
-                  data, r_work)
+        where = p
+        if kind == TRACKS:
+            _track_positions(t, tracks, pos, vel)
+            where = pos
+        _received(prm, where, x, kind != STATIC, beta, use_beta, edges, owner, bounds, a,
+                  indptr, indices, data, r_work)
         _chaos_rhs(prm, x, m, n, r_work, dx, dm, dn)
-        if moving:
-            _control(prm, t, p, v, push, offsets, waypoints, u_work)
-            _motion_rhs(v, u_work, dp, dv)
+        _command(prm, kind, t, p, v, m, n, push, offsets, waypoints, form, u_work)
+        u = u_work
+    if kind == LEADER:
+        _motion_rhs(v, u, dp, dv)
+    elif kind == FORMATION:
+        for i in range(p.shape[0]):
+            dp[i, 0] = 0.0
+            dp[i, 1] = v[i, 1] + _drag(t, form, i)
+            dv[i, 0], dv[i, 1] = u[i, 0], u[i, 1]
 
 
 @njit(cache=True, inline='always')
@@ -291,21 +398,23 @@ def _views(y: np.ndarray, count: int, dim: int):
 
 @njit(cache=True)
 def advance(step0, step1, n_steps, rec_every, scan_every, exchange_every, noise_every,
-            moving, dim, prm, y, push, held_r, held_u, offsets, waypoints,
+            kind, dim, prm, y, push, held_r, held_u, offsets, waypoints,
             edges, owner, bounds, rays, noise, base_indptr, base_indices, base_data, data,
+            tracks, form,
             rec_t, rec_p, rec_v, rec_x, rec_m, rec_n, rec_r, rec_a, rec_leader, record_gains):
     """Advance the flat joint state ``y`` over steps [step0, step1); step ``n_steps``
     only records the final state. Mirrors ``run_reference`` step for step."""
     dt = prm[P_DT]
     count = push.shape[0]
     sampled = exchange_every > 0
+    dense = kind != STATIC
     use_beta = noise.shape[0] > 0
     beta = noise[0] if use_beta else np.zeros((1, 1))
     if use_beta and step0 > 0:
         beta = noise[(step0 - 1) // noise_every]
-    a = np.zeros((count, count)) if moving else np.zeros((1, 1))
+    a = np.zeros((count, count)) if dense else np.zeros((1, 1))
     p, v, x, m, n = _views(y, count, dim)
-    ks = np.zeros((4, y.shape[0]))  # static platforms: dp = dv = 0 stay zero
+    ks = np.zeros((4, y.shape[0]))  # dp = dv = 0 stay zero for fixed platforms and tracks
     tmp = np.empty_like(y)
     # views are made once: building them inside the step loop costs more than the physics
     sp, sv, sx, sm, sn = _views(tmp, count, dim)
@@ -315,24 +424,25 @@ def advance(step0, step1, n_steps, rec_every, scan_every, exchange_every, noise_
     ny = y.shape[0]
     r_work = np.zeros(count)
     u_work = np.zeros((count, 2))
+    pos = np.zeros((count, 2))
+    vel = np.zeros((count, 2))
     for step in range(step0, min(step1, n_steps + 1)):
         t = step * dt
-        if moving and step % scan_every == 0:
+        if kind == LEADER and step % scan_every == 0:
             _repulsion(prm, p, v, edges, owner, bounds, rays, push)
         if use_beta and step % noise_every == 0:
             beta = noise[step // noise_every]
-            if not moving:
+            if not dense:
                 for i in range(count):
                     for kk in range(base_indptr[i], base_indptr[i + 1]):
                         data[kk] = base_data[kk] * max(1.0 + beta[i, base_indices[kk]], 0.0)
         if sampled and step % exchange_every == 0:
-            _received(prm, p, x, moving, beta, use_beta, edges, owner, bounds, a,
+            _received(prm, p, x, dense, beta, use_beta, edges, owner, bounds, a,
                       base_indptr, base_indices, data, held_r)
-            if moving:
-                _control(prm, t, p, v, push, offsets, waypoints, held_u)
+            _command(prm, kind, t, p, v, m, n, push, offsets, waypoints, form, held_u)
         if step % rec_every == 0:
             k = step // rec_every
-            _received(prm, p, x, moving, beta, use_beta, edges, owner, bounds, a,
+            _received(prm, p, x, dense, beta, use_beta, edges, owner, bounds, a,
                       base_indptr, base_indices, data, r_work)
             rec_t[k] = t
             rec_p[k] = p
@@ -345,47 +455,49 @@ def advance(step0, step1, n_steps, rec_every, scan_every, exchange_every, noise_
             else:
                 rec_r[k] = r_work
             if record_gains:
-                if moving:
+                if dense:
                     rec_a[k] = a
                 else:
                     rec_a[k] = 0.0
                     for i in range(count):
                         for kk in range(base_indptr[i], base_indptr[i + 1]):
                             rec_a[k, i, base_indices[kk]] = data[kk]
-            if moving:
+            if kind == LEADER:
                 rec_leader[k, 0], rec_leader[k, 1] = _leader(t, waypoints)
         if step == n_steps:
             break
         # RK4, unrolled: selecting stage buffers at run time costs more than the physics
         for q in range(ny):
             tmp[q] = y[q]
-        _stage(prm, t, sampled, moving, sp, sv, sx, sm, sn, held_r, held_u, push, offsets,
+        _stage(prm, t, sampled, kind, sp, sv, sx, sm, sn, held_r, held_u, push, offsets,
                waypoints, beta, use_beta, edges, owner, bounds, a, base_indptr, base_indices,
-               data, r_work, u_work, k0[0], k0[1], k0[2], k0[3], k0[4])
+               data, r_work, u_work, tracks, form, pos, vel, k0[0], k0[1], k0[2], k0[3], k0[4])
         for q in range(ny):
             tmp[q] = y[q] + (0.5 * dt) * f0[q]
-        _stage(prm, t + 0.5 * dt, sampled, moving, sp, sv, sx, sm, sn, held_r, held_u, push,
-               offsets,
-               waypoints, beta, use_beta, edges, owner, bounds, a, base_indptr, base_indices,
-               data, r_work, u_work, k1[0], k1[1], k1[2], k1[3], k1[4])
+        _stage(prm, t + 0.5 * dt, sampled, kind, sp, sv, sx, sm, sn, held_r, held_u, push,
+               offsets, waypoints, beta, use_beta, edges, owner, bounds, a, base_indptr,
+               base_indices, data, r_work, u_work, tracks, form, pos, vel,
+               k1[0], k1[1], k1[2], k1[3], k1[4])
         for q in range(ny):
             tmp[q] = y[q] + (0.5 * dt) * f1[q]
-        _stage(prm, t + 0.5 * dt, sampled, moving, sp, sv, sx, sm, sn, held_r, held_u, push,
-               offsets,
-               waypoints, beta, use_beta, edges, owner, bounds, a, base_indptr, base_indices,
-               data, r_work, u_work, k2[0], k2[1], k2[2], k2[3], k2[4])
+        _stage(prm, t + 0.5 * dt, sampled, kind, sp, sv, sx, sm, sn, held_r, held_u, push,
+               offsets, waypoints, beta, use_beta, edges, owner, bounds, a, base_indptr,
+               base_indices, data, r_work, u_work, tracks, form, pos, vel,
+               k2[0], k2[1], k2[2], k2[3], k2[4])
         for q in range(ny):
             tmp[q] = y[q] + dt * f2[q]
-        _stage(prm, t + dt, sampled, moving, sp, sv, sx, sm, sn, held_r, held_u, push,
-               offsets,
-               waypoints, beta, use_beta, edges, owner, bounds, a, base_indptr, base_indices,
-               data, r_work, u_work, k3[0], k3[1], k3[2], k3[3], k3[4])
+        _stage(prm, t + dt, sampled, kind, sp, sv, sx, sm, sn, held_r, held_u, push,
+               offsets, waypoints, beta, use_beta, edges, owner, bounds, a, base_indptr,
+               base_indices, data, r_work, u_work, tracks, form, pos, vel,
+               k3[0], k3[1], k3[2], k3[3], k3[4])
         for q in range(ny):
             y[q] = y[q] + (dt / 6.0) * (f0[q] + 2.0 * f1[q] + 2.0 * f2[q] + f3[q])
         for i in range(count):
             if n[i] < N_FLOOR:
                 m[i] *= RESCALE
                 n[i] *= RESCALE
+        if kind == TRACKS:
+            _track_positions((step + 1) * dt, tracks, p, v)
     return 0
 
 
@@ -402,7 +514,13 @@ def _parameters(setup) -> np.ndarray:
                                              sc.channel.min_distance)
     prm[P_O0], prm[P_O1], prm[P_O2] = sc.oscillator.params()
     prm[P_KIND] = sc.oscillator.kind
-    if sc.motion is not None:
+    if sc.identification is not None:
+        prm[P_BLOCKED] = sc.identification.blocked_fraction
+    else:
+        prm[P_BLOCKED] = 0.05
+    if setup.kind == "formation":
+        prm[P_W], prm[P_PHID] = sc.motion.w, math.radians(sc.motion.bearing_deg)
+    if setup.kind == "leader":
         mo = sc.motion
         prm[P_FOV], prm[P_MAXR], prm[P_NRAYS] = (mo.sensor.fov_deg, mo.sensor.max_range,
                                                  mo.sensor.n_rays)
@@ -425,7 +543,7 @@ def _full_scan(sc) -> np.ndarray:
     """Ray directions of a full 360° scan, computed exactly as the reference computes them."""
     from .motion import ray_directions
 
-    if sc.motion is None or sc.motion.sensor.fov_deg < 360.0:
+    if getattr(sc.motion, "kind", None) != "leader" or sc.motion.sensor.fov_deg < 360.0:
         return np.zeros((1, 2))
     return np.ascontiguousarray(ray_directions(np.zeros((1, 2)), sc.motion.sensor)[0])
 
@@ -451,16 +569,18 @@ def run_compiled(setup, *, progress=None, record_gains: bool = True):
     edges = np.ascontiguousarray(obstacles.edges, dtype=float).reshape(-1, 4)
     owner = np.ascontiguousarray(obstacles.owner, dtype=np.int64)
     bounds = np.ascontiguousarray(obstacles.bounds, dtype=float).reshape(-1, 4)
-    waypoints = (sc.motion.leader.array() if sc.motion is not None else np.zeros((1, 3)))
+    waypoints = sc.motion.leader.array() if setup.kind == "leader" else np.zeros((1, 3))
+    tracks = setup.track_table if setup.track_table is not None else np.zeros((1, TRACK_TABLE + 10))
+    form = _formation_array(sc) if setup.kind == "formation" else np.zeros((count, 5 + count))
     indptr, indices, base_data = _csr(setup.base_gains, count)
     noise = setup.noise if setup.noise is not None else np.zeros((0, 1, 1))
     args = (setup.n_steps, setup.record_every, max(setup.scan_every, 1), setup.exchange_every,
-            max(setup.noise_every, 1), setup.moving, dim, _parameters(setup), y,
+            max(setup.noise_every, 1), KINDS[setup.kind], dim, _parameters(setup), y,
             np.zeros((count, 2)), np.zeros(count), np.zeros((count, 2)),
             np.ascontiguousarray(setup.offsets), np.ascontiguousarray(waypoints),
             edges, owner, bounds, _full_scan(sc), np.ascontiguousarray(noise), indptr, indices,
             base_data,
-            base_data.copy(), rec["t"], rec["p"], rec["v"], rec["x"], rec["m"], rec["n"],
+            base_data.copy(), np.ascontiguousarray(tracks), form, rec["t"], rec["p"], rec["v"], rec["x"], rec["m"], rec["n"],
             rec["r"], rec["gains"], rec["leader"], record_gains)
     chunk = max(1, setup.n_steps // 100)
     for step0 in range(0, setup.n_steps + 1, chunk):
@@ -471,6 +591,15 @@ def run_compiled(setup, *, progress=None, record_gains: bool = True):
                             y[(5 + dim) * count:]), done * sc.dt)
         if progress is not None:
             progress(done, setup.n_steps)
-    if sc.motion is None:
+    if setup.kind != "leader":
         rec["leader"] = None
     return Trace(sc, **rec, backend="numba")
+
+
+def _formation_array(sc) -> np.ndarray:
+    f = sc.motion
+    out = np.zeros((f.n_agents, F_DESIRED + f.n_agents))
+    out[:, F_EPS] = f.epsilon()
+    out[:, F_C], out[:, F_OMEGA], out[:, F_THETA] = f.params().T
+    out[:, F_DESIRED:] = f.desired_matrix()
+    return out

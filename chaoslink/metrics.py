@@ -24,8 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .channel import true_sigma
-from .topology import (Detector, components, detect_events, neighbour_changes, score_events,
-                       topology_changes)
+from .topology import (components, detect_events, estimated_distances, neighbour_changes,
+                       score_events, three_node_adjacency, topology_changes)
 
 SYNC_TOLERANCE = 1e-2
 SYNC_HOLD = 20.0
@@ -36,18 +36,19 @@ SPLIT_SETTLE = 50.0
 @dataclass(frozen=True)
 class Samples:
     """The recorded signals a summary needs: t (T,), x (T, N, dim), sigma and rho
-    (T, N), gains (T, N, N)."""
+    (T, N), gains (T, N, N), positions p (T, N, 2)."""
 
     t: np.ndarray
     x: np.ndarray
     sigma: np.ndarray
     rho: np.ndarray
     gains: np.ndarray
+    p: np.ndarray
 
     @classmethod
     def from_trace(cls, trace) -> Samples:
         """The signals of a :class:`chaoslink.simulate.Trace`."""
-        return cls(trace.t, trace.x, trace.sigma, trace.rho, trace.gains)
+        return cls(trace.t, trace.x, trace.sigma, trace.rho, trace.gains, trace.p)
 
 
 def timeline(t: np.ndarray) -> np.ndarray:
@@ -139,10 +140,11 @@ def _round(value: float | None, digits: int = 9) -> float | None:
     return None if value is None else round(float(value), digits)
 
 
-def summarize(s: Samples, detector: Detector) -> dict:
+def summarize(s: Samples, scenario) -> dict:
     """The scientific part of ``summary.json`` (the run's identity is added by the caller)."""
+    detector = scenario.detector
     t = timeline(s.t)
-    s = Samples(t, s.x, s.sigma, s.rho, s.gains)
+    s = Samples(t, s.x, s.sigma, s.rho, s.gains, s.p)
     scale = attractor_scale(s.x)
     error = group_error(s.x, np.arange(s.x.shape[1]), scale)
     t_sync = sync_time(t, error)
@@ -153,6 +155,14 @@ def summarize(s: Samples, detector: Detector) -> dict:
     truth = neighbour_changes(t, neighbours)
     events = detect_events(t, s.sigma, s.rho, detector)
     score = score_events(events, truth, s.x.shape[1])
+    extra: dict = {}
+    if scenario.identification is not None and s.x.shape[1] == 3:
+        extra.update(identification(s, flips, t_sync, scenario))
+    if getattr(scenario.motion, "kind", None) == "formation":
+        from .formation import errors
+
+        e_d, e_phi = errors(t, s.p, scenario.motion)
+        extra.update({"E_d": _round(e_d, 12), "E_phi": _round(e_phi, 12)})
     return {
         "n_agents": int(s.x.shape[1]),
         "sync_time": _round(t_sync),
@@ -171,7 +181,78 @@ def summarize(s: Samples, detector: Detector) -> dict:
         "event_false": score.false_events,
         "event_false_max_per_agent": score.max_false_per_agent,
         "isolated_samples": int(np.sum(s.rho == 0.0)),
+        **extra,
     }
+
+
+IDENT_SETTLE = 40.0
+IDENT_TOLERANCE = 0.02
+
+
+def identification(s: Samples, flips: np.ndarray, start: float | None, scenario) -> dict:
+    """How well the three-node reconstruction Â tracks the true gains, link by link.
+
+    Errors are pooled after ``sync_time`` outside ``IDENT_SETTLE`` after every
+    line-of-sight switch; the *lag* of a switch is how long the switched link takes
+    to be right again (|Â/A − 1| < 2 %, or reported blocked when it is) and stay
+    right for 10 units.
+    """
+    a_hat = three_node_adjacency(s.sigma)
+    _, linked = estimated_distances(a_hat, scenario.channel.tau,
+                                    scenario.identification.blocked_fraction)
+    keep = s.t >= (start if start is not None else s.t[0])
+    for c in flips:
+        keep &= ~((s.t >= c) & (s.t < c + IDENT_SETTLE))
+    medians, p95, blocked_ok, pooled = {}, {}, {}, []
+    for i, j in ((0, 1), (0, 2), (1, 2)):
+        key = f"{i}-{j}"
+        true = s.gains[:, i, j]
+        on = keep & (true > 0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rel = np.abs(a_hat[:, i, j] / np.where(true > 0, true, 1.0) - 1.0)
+        values = rel[on & np.isfinite(rel)]
+        medians[key] = _round(float(np.median(values)), 12) if values.size else None
+        p95[key] = _round(float(np.percentile(values, 95)), 12) if values.size else None
+        pooled.append(values)
+        off = keep & (true == 0)
+        blocked_ok[key] = _round(float(np.mean(~linked[off, i, j])), 6) if off.any() else None
+    lags = [_switch_lag(s, a_hat, linked, c) for c in flips]
+    lags = [v for v in lags if v is not None]
+    all_values = np.concatenate(pooled) if pooled else np.zeros(0)
+    return {
+        "ahat_rel_error_median": _round(float(np.median(all_values)), 12) if all_values.size
+        else None,
+        "ahat_rel_error_median_per_link": medians,
+        "ahat_rel_error_p95_per_link": p95,
+        "ahat_blocked_reported_fraction": blocked_ok,
+        "ahat_switch_lag_median": _round(float(np.median(lags))) if lags else None,
+        "ahat_switch_lag_max": _round(float(np.max(lags))) if lags else None,
+        "ahat_switches": int(len(flips)),
+    }
+
+
+def _switch_lag(s: Samples, a_hat: np.ndarray, linked: np.ndarray, c: float) -> float | None:
+    k = int(np.searchsorted(s.t, c))
+    if k == 0 or k >= len(s.t):
+        return None
+    changed = [(i, j) for i, j in ((0, 1), (0, 2), (1, 2))
+               if (s.gains[k, i, j] > 0) != (s.gains[k - 1, i, j] > 0)]
+    hold = max(1, int(round(10.0 / float(s.t[1] - s.t[0]))))
+    worst = 0.0
+    for i, j in changed:
+        true = s.gains[k:, i, j]
+        if true[0] > 0:
+            with np.errstate(invalid="ignore", divide="ignore"):
+                good = np.abs(a_hat[k:, i, j] / np.where(true > 0, true, 1.0) - 1) < IDENT_TOLERANCE
+        else:
+            good = ~linked[k:, i, j]
+        good &= (true > 0) == (true[0] > 0)
+        run = np.convolve(good.astype(int), np.ones(hold, dtype=int), "valid")
+        hits = np.nonzero(run == hold)[0]
+        if not len(hits):
+            return None
+        worst = max(worst, float(s.t[k + hits[0]] - c))
+    return worst
 
 
 def _nanmedian(values: np.ndarray) -> float | None:

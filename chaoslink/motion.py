@@ -21,7 +21,7 @@ Each platform is a 2-D double integrator p̈ = u with the paper's control
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -91,6 +91,7 @@ class Motion:
     rho0: float = 6.0
     damping: float = 0.3
     accel_max: float = 1.0
+    kind: str = field(default="leader", init=False)
 
     def __post_init__(self) -> None:
         for key in ("eta", "damping"):

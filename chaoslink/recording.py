@@ -12,7 +12,11 @@ The layout is a contract (tests and tools read it):
     vehicles/<i>/sigma_true         Scalars: 1/Σ_j A_ij (absent while isolated)
     vehicles/<i>/rho                Scalars: ρ_i = H(x_i)/r_i (0 while isolated)
     vehicles/<i>/neighbours         Scalars: true neighbour count
+    vehicles/<i>/position/y, z      Scalars: the position at full precision
     adjacency/<i>-<j>/true          Scalars: the true gain A_ij
+    adjacency/<i>-<j>/estimate      Scalars: Â_ij from the broadcast σ (three agents)
+    adjacency/<i>-<j>/distance      Scalars: d̂_ij (absent while reported blocked)
+    adjacency/<i>-<j>/distance_true Scalars: d_ij
     sync/error                      Scalars: relative sync error of the whole swarm
     events                          TextLog: detected link events
     __properties/chaoslink          run identity: scenario text, overrides, seed, ...
@@ -38,6 +42,7 @@ from rerun.chunk import RrdReader
 
 from .errors import RecordingError
 from .metrics import Samples, attractor_scale, group_error
+from .topology import estimated_distances, three_node_adjacency
 
 APPLICATION_ID = "chaoslink"
 TIMELINE = "sim_time"
@@ -67,7 +72,8 @@ def _scalars(rec: rr.RecordingStream, path: str, t: np.ndarray, values: np.ndarr
                      columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
 
 
-def blueprint(n_agents: int, sigma_scale: float | None = None) -> rrb.Blueprint:
+def blueprint(n_agents: int, sigma_scale: float | None = None,
+              identification: bool = False) -> rrb.Blueprint:
     """Map on the left; x1, σ vs true σ, ρ and the event log on the right.
 
     ρ = H/r is huge near the zero crossings of r, so its plot is clipped to
@@ -87,6 +93,8 @@ def blueprint(n_agents: int, sigma_scale: float | None = None) -> rrb.Blueprint:
                                    contents=[f"/vehicles/{i}/rho" for i in agents],
                                    axis_y=rrb.ScalarAxis(range=(0.0, 3.0 * sigma_scale))
                                    if sigma_scale else None),
+                *([rrb.TimeSeriesView(origin="/adjacency", name="Â (estimate) vs A (true)",
+                                      contents="/adjacency/**")] if identification else []),
                 rrb.TextLogView(origin="/events", name="events"),
             ),
             column_shares=[1, 1],
@@ -102,7 +110,8 @@ def write(path: Path, trace: Any, summary: dict, info: RunInfo) -> str:
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id, send_properties=True)
     truth = trace.sigma_true
     scale = float(truth[np.isfinite(truth)].max()) if np.isfinite(truth).any() else None
-    rec.save(str(path), default_blueprint=blueprint(trace.scenario.n_agents, scale))
+    ident = trace.scenario.identification is not None and trace.scenario.n_agents == 3
+    rec.save(str(path), default_blueprint=blueprint(trace.scenario.n_agents, scale, ident))
     rec.send_recording_name(f"{info.scenario_name} seed {trace.scenario.seed}")
     rec.send_property(PROPERTY, rr.AnyValues(
         scenario=info.scenario_name, scenario_toml=info.scenario_text,
@@ -176,12 +185,26 @@ def _vehicles(rec: rr.RecordingStream, trace: Any) -> None:
         _scalars(rec, f"vehicles/{i}/sigma", t, sigma[:, i])
         _scalars(rec, f"vehicles/{i}/rho", t, rho[:, i])
         _scalars(rec, f"vehicles/{i}/neighbours", t, neighbours[:, i])
+        _scalars(rec, f"vehicles/{i}/position/y", t, trace.p[:, i, 0])
+        _scalars(rec, f"vehicles/{i}/position/z", t, trace.p[:, i, 1])
         defined = np.isfinite(truth[:, i])
         if defined.any():
             _scalars(rec, f"vehicles/{i}/sigma_true", t[defined], truth[defined, i])
     a, b = np.triu_indices(trace.scenario.n_agents, k=1)
     for p, q in zip(a, b):
         _scalars(rec, f"adjacency/{p}-{q}/true", t, trace.gains[:, p, q])
+    sc = trace.scenario
+    if sc.identification is not None and sc.n_agents == 3:
+        a_hat = three_node_adjacency(sigma)
+        d_hat, linked = estimated_distances(a_hat, sc.channel.tau,
+                                            sc.identification.blocked_fraction)
+        for p, q in zip(a, b):
+            finite = np.isfinite(a_hat[:, p, q])
+            _scalars(rec, f"adjacency/{p}-{q}/estimate", t[finite], a_hat[finite, p, q])
+            on = linked[:, p, q]
+            _scalars(rec, f"adjacency/{p}-{q}/distance", t[on], d_hat[on, p, q])
+            _scalars(rec, f"adjacency/{p}-{q}/distance_true", t,
+                     np.linalg.norm(trace.p[:, p] - trace.p[:, q], axis=1))
     scale = attractor_scale(trace.x)
     _scalars(rec, "sync/error", t, group_error(trace.x, np.arange(trace.x.shape[1]), scale))
 
@@ -281,7 +304,11 @@ def _samples(columns: dict, path: Path) -> Samples:
     a, b = np.triu_indices(count, k=1)
     for p, q in zip(a, b):
         gains[:, p, q] = gains[:, q, p] = _aligned(columns, f"/adjacency/{p}-{q}/true", ns, path)
-    return Samples(t, x, sigma, rho, gains)
+    positions = np.zeros((len(t), count, 2))
+    for i in agents:
+        for k, axis in enumerate("yz"):
+            positions[:, i, k] = _aligned(columns, f"/vehicles/{i}/position/{axis}", ns, path)
+    return Samples(t, x, sigma, rho, gains, positions)
 
 
 def _aligned(columns: dict, entity: str, ns: np.ndarray, path: Path) -> np.ndarray:

@@ -37,7 +37,7 @@ def identity(scenario: Scenario, mode: str) -> dict:
 
 def build_summary(trace: Trace, mode: str = "simulate") -> dict:
     return {**identity(trace.scenario, mode),
-            **summarize(Samples.from_trace(trace), trace.scenario.detector)}
+            **summarize(Samples.from_trace(trace), trace.scenario)}
 
 
 @dataclass(frozen=True)
@@ -78,4 +78,4 @@ def summary_from_recording(path: Path) -> dict:
     scenario = with_overrides(loads(props["scenario_toml"], source=f"{path} (embedded)"),
                               **json.loads(props["overrides"]))
     return {**identity(scenario, props["mode"]) | {"version": props["version"]},
-            **summarize(recorded.samples, scenario.detector)}
+            **summarize(recorded.samples, scenario)}

@@ -25,9 +25,11 @@ from .channel import Channel
 from .errors import ScenarioError
 from .estimator import Estimator
 from .geometry import Obstacles
+from .formation import Formation
 from .motion import Leader, Motion, RangeSensor
 from .oscillators import OSCILLATORS, Oscillator, Rossler
 from .topology import Detector
+from .tracks import Ellipse, Tracks
 
 SCHEMA_VERSION = 1
 Coupling = Literal["continuous", "sampled"]
@@ -109,6 +111,20 @@ def _points(name: str, value: Any) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class Identification:
+    """Every agent also broadcasts σ_i, so that (with three agents) each rebuilds
+    every link Â_ij and distance d̂_ij. A link under ``blocked_fraction`` of an
+    endpoint's total gain is reported blocked."""
+
+    blocked_fraction: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not 0 < self.blocked_fraction < 1:
+            raise ScenarioError(f"must be in (0, 1), got {self.blocked_fraction!r}",
+                                key="blocked_fraction", fix="e.g. 0.05")
+
+
+@dataclass(frozen=True)
 class Scenario:
     """Everything a run needs; validated when built (also by ``dataclasses.replace``)."""
 
@@ -127,7 +143,8 @@ class Scenario:
     estimator: Estimator = field(default_factory=Estimator)
     channel: Channel = field(default_factory=Channel)
     obstacles: Obstacles = field(default_factory=Obstacles)
-    motion: Motion | None = None
+    motion: Motion | Tracks | Formation | None = None
+    identification: Identification | None = None
     detector: Detector = field(default_factory=Detector)
 
     def __post_init__(self) -> None:
@@ -154,7 +171,18 @@ class Scenario:
         self.steps("record_interval", self.record_interval)
         base = ("exchange_period", self.exchange_steps) if self.coupling == "sampled" \
             else ("dt", 1)
-        if self.motion is not None:
+        if isinstance(self.motion, (Tracks, Formation)):
+            count = len(self.motion.tracks) if isinstance(self.motion, Tracks) \
+                else self.motion.n_agents
+            if count != self.agents.count:
+                raise ScenarioError(f"{self.motion.kind} motion describes {count} agents, "
+                                    f"[agents] has {self.agents.count}", key="motion",
+                                    fix="give one track / drag entry per agent")
+        if isinstance(self.motion, Formation) and self.agents.count != 3:
+            raise ScenarioError("the formation law needs exactly three agents (it uses the "
+                                "three-node reconstruction of A)", key="motion.kind",
+                                fix="use three agents")
+        if isinstance(self.motion, Motion):
             self.steps("motion.sensor.period", self.motion.sensor.period, unit=base)
             if self.motion.leader.array()[0, 0] > 0:
                 raise ScenarioError("the first waypoint must be at t <= 0",
@@ -249,8 +277,8 @@ def _scenario_from_table(table: dict[str, Any]) -> Scenario:
     special = {
         "oscillator": _oscillator_from_table,
         "obstacles": _obstacles_from_list,
-        "motion": lambda value: _build(Motion, value, nested={"leader": Leader,
-                                                               "sensor": RangeSensor}),
+        "motion": _motion_from_table,
+        "identification": lambda value: _build(Identification, value),
         "agents": lambda value: _build(Agents, value),
         "estimator": lambda value: _build(Estimator, value),
         "channel": lambda value: _build(Channel, value),
@@ -259,14 +287,47 @@ def _scenario_from_table(table: dict[str, Any]) -> Scenario:
     kwargs: dict[str, Any] = {}
     for key, builder in special.items():
         if key in table:
+            value = table.pop(key)
+            if key == "agents" and isinstance(kwargs.get("motion"), Tracks) \
+                    and isinstance(value, dict) and "positions" not in value:
+                value = {**value, "positions": _track_starts(kwargs["motion"])}
             try:
-                kwargs[key] = builder(table.pop(key))
+                kwargs[key] = builder(value)
             except ScenarioError as exc:
                 raise exc.located(prefix=key) from None
     if "agents" not in kwargs:
         raise ScenarioError("missing table [agents]", key="agents",
                             fix="add [agents] with positions = [[y, z], ...]")
     return _build(Scenario, table, preset=kwargs)
+
+
+def _track_starts(tracks: Tracks) -> list[list[float]]:
+    from .tracks import positions
+
+    return positions(0.0, tracks.table())[0].tolist()
+
+
+def _motion_from_table(value: Any) -> Motion | Tracks | Formation:
+    table = dict(_table("motion", value))
+    kind = table.pop("kind", "leader")
+    if kind == "leader":
+        return _build(Motion, table, nested={"leader": Leader, "sensor": RangeSensor})
+    if kind == "tracks":
+        entries = table.pop("tracks", None)
+        if table or not isinstance(entries, list):
+            raise ScenarioError("tracks motion takes only [[motion.tracks]] tables", key="tracks",
+                                fix="one [[motion.tracks]] with center, axes, speed per agent")
+        built = []
+        for index, entry in enumerate(entries):
+            try:
+                built.append(_build(Ellipse, entry))
+            except ScenarioError as exc:
+                raise exc.located(prefix=f"tracks[{index}]") from None
+        return Tracks(tuple(built))
+    if kind == "formation":
+        return _build(Formation, table)
+    raise ScenarioError(f"unknown motion kind {kind!r}", key="kind",
+                        fix='use "leader", "tracks" or "formation"')
 
 
 def _oscillator_from_table(value: Any) -> Oscillator:

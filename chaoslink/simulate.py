@@ -38,9 +38,14 @@ from .channel import gains as channel_gains
 from .channel import true_sigma
 from .errors import SimulationError
 from .integrate import rk4_step
-from .motion import control, leader_center, repulsion, scan
+from .formation import control as formation_control
+from .formation import drag
+from .motion import Motion, control, leader_center, repulsion, scan
 from .oscillators import attractor_samples, output
 from .scenario import Scenario
+from .topology import estimated_distances, three_node_adjacency
+from .tracks import Tracks
+from .tracks import positions as track_positions
 
 Progress = Callable[[int, int], None]
 
@@ -69,6 +74,13 @@ class Setup:
     noise_every: int
     base_gains: np.ndarray | None = None
     noise: np.ndarray | None = None
+    track_table: np.ndarray | None = None
+
+    @property
+    def kind(self) -> str:
+        """"static", "leader", "tracks" or "formation"."""
+        motion = self.scenario.motion
+        return "static" if motion is None else motion.kind
 
     @property
     def moving(self) -> bool:
@@ -91,7 +103,11 @@ def prepare(scenario: Scenario) -> Setup:
     n_steps = scenario.steps("duration", scenario.duration)
     exchange = scenario.exchange_steps
     motion = scenario.motion
-    scan_every = scenario.steps("motion.sensor.period", motion.sensor.period) if motion else 0
+    table = motion.table() if isinstance(motion, Tracks) else None
+    if table is not None:
+        p0, v0 = track_positions(0.0, table)
+    scan_every = (scenario.steps("motion.sensor.period", motion.sensor.period)
+                  if isinstance(motion, Motion) else 0)
     noise_every = 0
     noise = None
     if scenario.channel.noise_std > 0:
@@ -102,7 +118,7 @@ def prepare(scenario: Scenario) -> Setup:
     initial = State(p0, v0, x0, agents.initial_m(), agents.initial_n())
     return Setup(scenario, initial, offsets, n_steps,
                  scenario.steps("record_interval", scenario.record_interval),
-                 scan_every, exchange, noise_every, base, noise)
+                 scan_every, exchange, noise_every, base, noise, table)
 
 
 def _initial_oscillators(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
@@ -193,7 +209,7 @@ def run_reference(setup: Setup, *, progress: Progress | None = None) -> Trace:
     zeros = np.zeros((count, 2))
     held = _Held(zeros, None, setup.base_gains, np.zeros(count), zeros)
     n_records = setup.n_steps // setup.record_every + 1
-    rec = _allocate(n_records, count, sc.oscillator.dim, setup.moving)
+    rec = _allocate(n_records, count, sc.oscillator.dim, setup.kind == "leader")
     report = max(1, setup.n_steps // 200)
     for step in range(setup.n_steps + 1):
         t = step * dt
@@ -204,6 +220,9 @@ def run_reference(setup: Setup, *, progress: Progress | None = None) -> Trace:
             break
         state = rk4_step(_field(setup, held), t, state, dt)
         state = state._replace(**dict(zip(("m", "n"), est_mod.renormalize(state.m, state.n))))
+        if setup.track_table is not None:
+            p, v = track_positions((step + 1) * dt, setup.track_table)
+            state = state._replace(p=p, v=v)
         if progress is not None and (step + 1) % report == 0:
             _check_finite(state, t + dt)
             progress(step + 1, setup.n_steps)
@@ -213,7 +232,7 @@ def run_reference(setup: Setup, *, progress: Progress | None = None) -> Trace:
 
 def _update_held(setup: Setup, step: int, t: float, state: State, held: _Held) -> _Held:
     sc = setup.scenario
-    if setup.moving and step % setup.scan_every == 0:
+    if setup.kind == "leader" and step % setup.scan_every == 0:
         ranges, directions = scan(state.p, state.v, sc.motion.sensor, sc.obstacles)
         held = held._replace(push=repulsion(ranges, directions, sc.motion))
     if setup.noise is not None and step % setup.noise_every == 0:
@@ -223,10 +242,26 @@ def _update_held(setup: Setup, step: int, t: float, state: State, held: _Held) -
             held = held._replace(a=setup.base_gains * np.maximum(1.0 + beta, 0.0))
     if setup.exchange_every and step % setup.exchange_every == 0:
         a = _gains_now(setup, state.p, held)
-        u = (control(t, state.p, state.v, held.push, setup.offsets, sc.motion)
-             if setup.moving else held.u)
-        held = held._replace(r=a @ output(state.x), u=u)
+        held = held._replace(r=a @ output(state.x), u=_command(setup, t, state, held))
     return held
+
+
+def _command(setup: Setup, t: float, s: State, held: _Held) -> np.ndarray:
+    """The acceleration command of every platform (zero where nothing is controlled)."""
+    sc = setup.scenario
+    if setup.kind == "leader":
+        return control(t, s.p, s.v, held.push, setup.offsets, sc.motion)
+    if setup.kind == "formation":
+        return formation_command(s.p, est_mod.sigma(s.m, s.n, sc.estimator), sc)
+    return np.zeros_like(s.p)
+
+
+def formation_command(p: np.ndarray, sigma: np.ndarray, sc: Scenario) -> np.ndarray:
+    """(N, 2) commands of the formation law from the broadcast σ and true bearings."""
+    blocked = sc.identification.blocked_fraction if sc.identification else 0.05
+    d_hat, linked = estimated_distances(three_node_adjacency(sigma), sc.channel.tau, blocked)
+    u = formation_control(p, d_hat, linked, sc.motion) * sc.motion.epsilon()
+    return np.stack([np.zeros_like(u), u], axis=1)
 
 
 def _gains_now(setup: Setup, p: np.ndarray, held: _Held) -> np.ndarray:
@@ -241,14 +276,19 @@ def _field(setup: Setup, held: _Held) -> Callable[[float, State], State]:
     zeros = np.zeros_like(setup.initial.p)
 
     def f(t: float, s: State) -> State:
+        p = s.p if setup.track_table is None else track_positions(t, setup.track_table)[0]
         if setup.exchange_every:
             r, u = held.r, held.u
         else:
-            r = _gains_now(setup, s.p, held) @ output(s.x)
-            u = (control(t, s.p, s.v, held.push, setup.offsets, sc.motion)
-                 if setup.moving else zeros)
+            r = _gains_now(setup, p, held) @ output(s.x)
+            u = _command(setup, t, s, held)
         dx, dm, dn = est_mod.rhs(sc.oscillator, sc.estimator, s.x, s.m, s.n, r)
-        return State(s.v if setup.moving else zeros, u if setup.moving else zeros, dx, dm, dn)
+        if setup.kind == "leader":
+            return State(s.v, u, dx, dm, dn)
+        if setup.kind == "formation":
+            dz = s.v[:, 1] + drag(t, sc.motion)
+            return State(np.stack([np.zeros_like(dz), dz], axis=1), u, dx, dm, dn)
+        return State(zeros, zeros, dx, dm, dn)  # fixed, or tracks (set after each step)
 
     return f
 

@@ -458,6 +458,42 @@ def components(gains: np.ndarray) -> np.ndarray:
     return np.array([relabel.setdefault(int(v), len(relabel)) for v in labels])
 
 
+def three_node_adjacency(sigma: np.ndarray) -> np.ndarray:
+    """Â_ij = (1/σ_i + 1/σ_j − 1/σ_k)/2 for three agents; ``sigma`` (..., 3) → (..., 3, 3).
+
+    With three nodes 1/σ_i = A_ij + A_ik, so the three broadcast σ determine every link.
+    An agent with σ <= 0 has no estimate: its row and column are NaN.
+    """
+    sigma = np.asarray(sigma, dtype=float)
+    with np.errstate(divide="ignore"):
+        k = np.where(sigma > 0, 1.0 / np.where(sigma > 0, sigma, 1.0), np.nan)
+    total = k.sum(axis=-1, keepdims=True)
+    a = np.empty(sigma.shape + (3,))
+    for i in range(3):
+        for j in range(3):
+            a[..., i, j] = (k[..., i] + k[..., j] - (total[..., 0] - k[..., i] - k[..., j])) / 2
+    idx = np.arange(3)
+    a[..., idx, idx] = 0.0
+    return a
+
+
+def estimated_distances(a_hat: np.ndarray, tau: float,
+                        blocked_fraction: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """d̂ = Â^(−1/τ) and which links are there at all.
+
+    A link is *blocked* when its Â carries less than ``blocked_fraction`` of either
+    endpoint's total received gain (or is not finite): it gets no distance (0 in the
+    returned array), never a huge or negative one.
+    """
+    with np.errstate(invalid="ignore"):
+        totals = np.nansum(a_hat, axis=-1)
+        floor = blocked_fraction * np.maximum(totals[..., :, None], totals[..., None, :])
+        linked = np.isfinite(a_hat) & (a_hat > floor) & (a_hat > 0)
+    safe = np.where(linked, a_hat, 1.0)
+    d_hat = np.where(linked, safe ** (-1.0 / tau), 0.0)
+    return d_hat, linked
+
+
 def normalized_spectrum(gains: np.ndarray) -> np.ndarray:
     """Eigenvalues α of K⁻¹A (real for symmetric A), ascending; K = diag(Σ_j A_ij)."""
     k = gains.sum(axis=1)

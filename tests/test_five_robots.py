@@ -19,7 +19,7 @@ def runs(five_robots_trace):
     sc = load("five-robots")
     traces = {1: five_robots_trace}
     traces.update({s: simulate(dataclasses.replace(sc, seed=s)) for s in SEEDS[1:]})
-    return {s: (tr, summarize(Samples.from_trace(tr), sc.detector)) for s, tr in traces.items()}
+    return {s: (tr, summarize(Samples.from_trace(tr), sc)) for s, tr in traces.items()}
 
 
 def test_initial_synchronization_by_t150(runs):
@@ -80,7 +80,7 @@ def test_harmonic_oscillators_do_not_identify_sigma(runs):
     """Sec. 6 contrast: the same run with a periodic oscillator."""
     sc = load("five-robots")
     harmonic = simulate(dataclasses.replace(sc, oscillator=Harmonic()))
-    h = summarize(Samples.from_trace(harmonic), sc.detector)
+    h = summarize(Samples.from_trace(harmonic), sc)
     chaotic = runs[1][1]
     assert chaotic["sigma_rel_error_median"] < 1e-3
     assert h["sigma_rel_error_median"] > 0.05

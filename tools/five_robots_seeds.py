@@ -38,7 +38,7 @@ def main() -> int:
     for seed in args.seeds:
         sc = dataclasses.replace(base, seed=seed)
         trace = simulate(sc)
-        s = summarize(Samples.from_trace(trace), sc.detector)
+        s = summarize(Samples.from_trace(trace), sc)
         t, sigma0 = trace.t, trace.sigma[:, 0]
         before = float(np.median(sigma0[(t > 150) & (t < 200)]))
         during = float(np.median(sigma0[(t > 300) & (t < 600)]))
