@@ -48,6 +48,41 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--no-progress", action="store_true", help="no progress bar")
     sim.set_defaults(handler=_simulate)
 
+    sweep = sub.add_parser("sweep", help="run a scenario over a parameter grid and seeds")
+    sweep.add_argument("scenario")
+    sweep.add_argument("--param", required=True, metavar="NAME=START:STOP:STEP",
+                       help="the grid, e.g. w=0:3:0.1 (a dotted path such as motion.w, or a "
+                            "field name that is unique in the scenario)")
+    sweep.add_argument("--seeds", type=int, default=1, metavar="K", help="seeds 1..K per point")
+    sweep.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run on a Dask distributed cluster (tcp://host:8786) instead of a "
+                            "local process pool")
+    sweep.add_argument("--workers", type=int, help="local pool size (default: CPU count)")
+    sweep.add_argument("--duration", type=float)
+    sweep.add_argument("--exchange-period", type=float,
+                       help="sampled coupling with this period, as the swarm runs")
+    sweep.add_argument("--out", type=Path, help="directory for sweep.csv and sweep.png")
+    sweep.add_argument("--metrics", help="comma-separated metrics to plot "
+                                         "(default: E_d,E_phi or the σ and event figures)")
+    sweep.add_argument("--no-progress", action="store_true")
+    sweep.set_defaults(handler=_sweep)
+
+    stab = sub.add_parser("stability", help="is every topology of a run inside the (ν, ξ) "
+                                            "stability region?")
+    stab.add_argument("scenario")
+    stab.add_argument("--seed", type=int)
+    stab.add_argument("--duration", type=float)
+    stab.set_defaults(handler=_stability)
+
+    smap = sub.add_parser("stability-map", help="render the (ν, ξ) stability map to PNG")
+    smap.add_argument("--out", type=Path, default=Path("stability-map.png"))
+    smap.add_argument("--nu", default="0.1:3.0:0.1", metavar="START:STOP:STEP")
+    smap.add_argument("--xi", default="0.1:7.0:0.1", metavar="START:STOP:STEP")
+    smap.add_argument("--span", type=float, default=1000.0,
+                      help="time units averaged per exponent")
+    smap.add_argument("--no-progress", action="store_true")
+    smap.set_defaults(handler=_stability_map)
+
     insp = sub.add_parser("inspect", help="read a run back from its recording and summarize it")
     insp.add_argument("run", type=Path, help="run directory or .rrd file")
     insp.add_argument("--plot", type=Path, metavar="FILE.png",
@@ -180,6 +215,115 @@ def _print_summary(summary: dict) -> None:
     for name, value in rows:
         table.add_row(name, value)
     Console().print(table)
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    from rich.console import Console
+
+    from .scenario import load
+    from .sweep import parse_grid, plot_sweep, run_sweep, write_csv
+
+    name, values = parse_grid(args.param)
+    scenario = load(args.scenario)  # validates the name and the file before anything runs
+    text = _source_text(args.scenario)
+    overrides = {k: v for k, v in (("duration", args.duration),
+                                   ("exchange_period", args.exchange_period)) if v is not None}
+    seeds = list(range(1, args.seeds + 1))
+    out = args.out or Path("runs") / f"sweep-{scenario.name}-{name.split('.')[-1]}"
+    out.mkdir(parents=True, exist_ok=True)
+    console = Console(stderr=True)
+    label = f"{len(values)} x {len(seeds)} runs"
+    if args.scheduler:
+        try:
+            from distributed import Client
+        except ImportError:
+            print("chaoslink: error: --scheduler needs Dask (fix: pip install "
+                  "'chaoslink[dask]')", file=sys.stderr)
+            return 2
+        with Client(args.scheduler) as client, \
+                _progress(console, not args.no_progress, f"{label} on {args.scheduler}") as bar:
+            rows = run_sweep(text, args.scenario, name, values, seeds, client.get_executor(),
+                             overrides=overrides, progress=bar)
+    else:
+        workers = args.workers or os.cpu_count() or 1
+        with ProcessPoolExecutor(max_workers=workers) as pool, \
+                _progress(console, not args.no_progress, f"{label} on {workers} processes") as bar:
+            rows = run_sweep(text, args.scenario, name, values, seeds, pool,
+                             overrides=overrides, progress=bar)
+    metrics = (args.metrics.split(",") if args.metrics else
+               [m for m in ("E_d", "E_phi") if m in rows[0]]
+               or ["sigma_rel_error_median", "event_recall"])
+    csv_path = write_csv(rows, out / "sweep.csv")
+    png_path = plot_sweep(rows, name, metrics, out / "sweep.png")
+    key = name.split(".")[-1]
+    for row in rows:
+        print(f"{key} = {row[key]:<8g} seed {row['seed']:<3d} "
+              + "  ".join(f"{m} = {row.get(m)!s:>12}" for m in metrics))
+    print(f"\ncsv        {csv_path}\nplot       {png_path}")
+    return 0
+
+
+def _stability(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .scenario import load, with_overrides
+    from .simulate import simulate
+    from .stability import classify, network_xi, stable_interval
+
+    scenario = with_overrides(load(args.scenario), seed=args.seed, duration=args.duration)
+    nu, gamma = scenario.estimator.nu, scenario.estimator.gamma
+    interval = stable_interval(nu)
+    if interval is None:
+        print(f"no stable ξ at ν = {nu}: the synchronous state is never stable")
+        return 1
+    print(f"stability region at ν = {nu:g}: {interval[0]:.3f} <= ξ <= {interval[1]:.3f} "
+          "(largest transverse Lyapunov exponent of the linearized adaptive system < 0; "
+          "scan step 0.05, ends bisected to 1e-3, 2000 time units per exponent)")
+    trace = simulate(scenario)
+    previous = None
+    for k, t in enumerate(trace.t):
+        pattern = tuple((trace.gains[k] > 0).ravel())
+        if pattern == previous:
+            continue
+        previous = pattern
+        whole = network_xi(trace.gains[k], gamma)
+        connected = not np.any(np.abs(whole) < 1e-9)
+        parts = []
+        for v in classify(trace.gains[k], gamma, interval):
+            if v.stable is None:
+                parts.append(f"{list(v.members)} isolated")
+            else:
+                parts.append(f"{list(v.members)} ξ {[round(x, 2) for x in v.xi]} "
+                             f"{'inside' if v.stable else 'OUTSIDE'}")
+        print(f"t = {t:7.1f}  {'connected   ' if connected else 'disconnected (a ξ = 0 mode)'}"
+              f"  " + ";  ".join(parts))
+    return 0
+
+
+def _stability_map(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from .plots import plot_stability_map
+    from .stability import stability_map
+    from .sweep import parse_grid
+
+    _, nus = parse_grid(f"nu={args.nu}")
+    _, xis = parse_grid(f"xi={args.xi}")
+    console = Console(stderr=True)
+    with _progress(console, not args.no_progress,
+                   f"{len(nus)} x {len(xis)} exponents (cached after the first time)") as bar:
+        smap = stability_map(nus, xis, span=args.span, progress=bar)
+    plot_stability_map(smap, args.out)
+    adaptive, classic = smap.interval(0.5), smap.interval(0.5, "classic")
+    print(f"map        {args.out}  (ν {nus[0]:g}..{nus[-1]:g}, ξ {xis[0]:g}..{xis[-1]:g}, "
+          f"span {args.span:g})")
+    if adaptive:
+        print(f"ν = 0.5    adaptive {adaptive[0]:.2f}..{adaptive[1]:.2f}, classic MSF "
+              f"{classic[0]:.2f}..{classic[1]:.2f} (grid resolution); the paper quotes 0.7..4.8")
+    return 0
 
 
 def _inspect(args: argparse.Namespace) -> int:

@@ -45,3 +45,34 @@ def plot_run(samples: Samples, summary: dict, out: Path) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def plot_stability_map(smap, out: Path) -> Path:
+    """λ of the adaptive system over (ν, ξ), with the λ = 0 contours of it and of the
+    classic MSF, and the paper's quoted interval at ν = 0.5."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 6))
+    limit = float(np.nanmax(np.abs(smap.adaptive)))
+    mesh = ax.pcolormesh(smap.xi, smap.nu, smap.adaptive, cmap="RdBu_r", vmin=-limit,
+                         vmax=limit, shading="nearest")
+    fig.colorbar(mesh, ax=ax, label="largest transverse Lyapunov exponent (adaptive)")
+    ax.contour(smap.xi, smap.nu, smap.adaptive, levels=[0.0], colors="k", linewidths=2)
+    ax.contour(smap.xi, smap.nu, smap.classic, levels=[0.0], colors="tab:green",
+               linewidths=1.2, linestyles="--")
+    ax.plot([0.7, 4.8], [0.5, 0.5], "y-", lw=3, label="paper: 0.7 <= ξ <= 4.8 at ν = 0.5")
+    ax.plot([], [], "k-", lw=2, label="λ = 0, adaptive system (ours)")
+    ax.plot([], [], "--", color="tab:green", label="λ = 0, classic MSF (no estimator mode)")
+    ax.set_xlabel("ξ = γ(1 − α)")
+    ax.set_ylabel("ν")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title("stability of the synchronous state (Rössler a = b = 0.2, c = 7)")
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

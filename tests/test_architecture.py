@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
-CORE = ["oscillators", "estimator", "geometry", "channel", "motion", "integrate", "topology",
-        "metrics", "simulate", "kernel", "scenario"]
+CORE = ["oscillators", "estimator", "geometry", "channel", "motion", "tracks", "formation",
+        "integrate", "topology", "metrics", "simulate", "kernel", "scenario", "stability"]
 FORBIDDEN = {"socket", "threading", "time", "logging", "rerun", "asyncio", "selectors",
              "multiprocessing", "subprocess"}
 

@@ -56,3 +56,33 @@ def test_the_entry_point_is_installed():
     exe = Path(sys.executable).parent / "chaoslink"
     out = subprocess.run([str(exe), "--help"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and "simulate" in out.stdout
+
+
+def test_sweep_writes_csv_and_plot(tmp_path):
+    out = _run("sweep", "formation", "--param", "w=0:0.1:0.1", "--duration", "200",
+               "--workers", "2", "--out", str(tmp_path), "--no-progress")
+    assert out.returncode == 0, out.stderr
+    rows = (tmp_path / "sweep.csv").read_text().splitlines()
+    assert len(rows) == 3 and rows[0].startswith("w,seed,") and "E_d" in rows[0]
+    assert (tmp_path / "sweep.png").stat().st_size > 10_000
+    out = _run("sweep", "formation", "--param", "w=0:1")
+    assert out.returncode == 2 and "START:STOP:STEP" in out.stderr
+
+
+def test_stability_reports_every_topology(tmp_path):
+    out = _run("stability", "five-robots", "--duration", "300")
+    assert out.returncode == 0, out.stderr
+    assert "stability region at ν = 0.5" in out.stdout
+    assert "disconnected (a ξ = 0 mode)" in out.stdout and "inside" in out.stdout
+
+
+def test_stability_map_renders_and_caches(tmp_path):
+    env_args = ("stability-map", "--nu", "0.5:1.0:0.5", "--xi", "1:6:5", "--span", "200",
+                "--out", str(tmp_path / "map.png"), "--no-progress")
+    import os
+    env = {**os.environ, "CHAOSLINK_CACHE": str(tmp_path)}
+    first = subprocess.run([sys.executable, "-m", "chaoslink.cli", *env_args], capture_output=True,
+                           text=True, env=env, timeout=600)
+    assert first.returncode == 0, first.stderr
+    assert (tmp_path / "map.png").stat().st_size > 10_000
+    assert len(list((tmp_path / "chaoslink").glob("stability-*.npz"))) == 1
