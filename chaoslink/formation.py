@@ -103,7 +103,12 @@ def bearings(p: np.ndarray) -> np.ndarray:
 
 def control(p: np.ndarray, d_hat: np.ndarray, linked: np.ndarray, formation: Formation) -> np.ndarray:
     """u_i for every agent (N,): estimated distances ``d_hat`` where ``linked``."""
-    phi = bearings(p)
+    return control_from_bearings(bearings(p), d_hat, linked, formation)
+
+
+def control_from_bearings(phi: np.ndarray, d_hat: np.ndarray, linked: np.ndarray,
+                          formation: Formation) -> np.ndarray:
+    """The law from measured bearings φ (N, N) — what an agent has in the swarm."""
     desired = formation.desired_matrix()
     phi_d = math.radians(formation.bearing_deg)
     term = np.where(linked, d_hat * np.sin(phi), 0.0) - np.where(desired > 0,

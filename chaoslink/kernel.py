@@ -550,7 +550,7 @@ def _full_scan(sc) -> np.ndarray:
 
 def run_compiled(setup, *, progress=None, record_gains: bool = True):
     """Run ``setup`` through the compiled kernel; returns a ``Trace`` like the reference."""
-    from .simulate import Trace, _check_finite, State
+    from .simulate import State, Trace, _check_finite
 
     sc = setup.scenario
     count, dim = sc.n_agents, sc.oscillator.dim
@@ -603,3 +603,78 @@ def _formation_array(sc) -> np.ndarray:
     out[:, F_C], out[:, F_OMEGA], out[:, F_THETA] = f.params().T
     out[:, F_DESIRED:] = f.desired_matrix()
     return out
+
+
+# --------------------------------------------------------------------------- sampled coupling
+
+
+@njit(cache=True)
+def chaos_steps(prm: np.ndarray, x: np.ndarray, m: np.ndarray, n: np.ndarray, r: np.ndarray,
+                steps: int) -> None:
+    """RK4 of the oscillators and estimators over ``steps`` with r held, in place.
+
+    Mirrors :func:`chaoslink.exchange.chaos_steps_numpy`; an agent process runs it on
+    its one row, the in-process sampled mode on all rows."""
+    count, dim = x.shape
+    dt = prm[P_DT]
+    y = np.empty(count * (dim + 2))
+    ks = np.zeros((4, y.shape[0]))
+    tmp = np.empty_like(y)
+    for i in range(count):
+        for d in range(dim):
+            y[i * dim + d] = x[i, d]
+        y[count * dim + i] = m[i]
+        y[count * (dim + 1) + i] = n[i]
+    xs, ms, ns = (tmp[:count * dim].reshape((count, dim)), tmp[count * dim:count * (dim + 1)],
+                  tmp[count * (dim + 1):])
+    for _ in range(steps):
+        for stage in range(4):
+            c = 0.0 if stage == 0 else (dt if stage == 3 else 0.5 * dt)
+            for q in range(y.shape[0]):
+                tmp[q] = y[q] + c * ks[stage - 1, q] if stage > 0 else y[q]
+            kq = ks[stage]
+            _chaos_rhs(prm, xs, ms, ns, r, kq[:count * dim].reshape((count, dim)),
+                       kq[count * dim:count * (dim + 1)], kq[count * (dim + 1):])
+        for q in range(y.shape[0]):
+            y[q] = y[q] + (dt / 6.0) * (ks[0, q] + 2.0 * ks[1, q] + 2.0 * ks[2, q] + ks[3, q])
+        for i in range(count):
+            if y[count * (dim + 1) + i] < N_FLOOR:
+                y[count * dim + i] *= RESCALE
+                y[count * (dim + 1) + i] *= RESCALE
+    for i in range(count):
+        for d in range(dim):
+            x[i, d] = y[i * dim + d]
+        m[i] = y[count * dim + i]
+        n[i] = y[count * (dim + 1) + i]
+
+
+@njit(cache=True)
+def plant_steps(dt: float, kind: int, p: np.ndarray, v: np.ndarray, accel: np.ndarray,
+                t0: float, steps: int, form: np.ndarray) -> None:
+    """RK4 of the vehicles (leader or formation kind) over ``steps``, command held; in place.
+
+    Mirrors :func:`chaoslink.exchange.plant_steps_numpy`."""
+    count = p.shape[0]
+    k = np.zeros((4, count, 4))
+    s = np.empty((count, 4))
+    for step in range(steps):
+        t = t0 + step * dt
+        for stage in range(4):
+            c = 0.0 if stage == 0 else (dt if stage == 3 else 0.5 * dt)
+            for i in range(count):
+                for q in range(2):
+                    s[i, q] = p[i, q] + c * k[stage - 1, i, q] if stage > 0 else p[i, q]
+                    s[i, 2 + q] = v[i, q] + c * k[stage - 1, i, 2 + q] if stage > 0 else v[i, q]
+            for i in range(count):
+                if kind == LEADER:
+                    k[stage, i, 0], k[stage, i, 1] = s[i, 2], s[i, 3]
+                else:
+                    k[stage, i, 0] = 0.0
+                    k[stage, i, 1] = s[i, 3] + _drag(t + c, form, i)
+                k[stage, i, 2], k[stage, i, 3] = accel[i, 0], accel[i, 1]
+        for i in range(count):
+            for q in range(2):
+                p[i, q] = p[i, q] + (dt / 6.0) * (k[0, i, q] + 2.0 * k[1, i, q]
+                                                  + 2.0 * k[2, i, q] + k[3, i, q])
+                v[i, q] = v[i, q] + (dt / 6.0) * (k[0, i, 2 + q] + 2.0 * k[1, i, 2 + q]
+                                                  + 2.0 * k[2, i, 2 + q] + k[3, i, 2 + q])

@@ -19,6 +19,13 @@ from .simulate import Trace
 SUMMARY = "summary.json"
 
 
+def load_scenario(name_or_path: str, overrides: dict | None = None) -> Scenario:
+    """A built-in or file scenario with command-line overrides applied."""
+    from .scenario import load
+
+    return with_overrides(load(name_or_path), **(overrides or {}))
+
+
 def identity(scenario: Scenario, mode: str) -> dict:
     """The keys of the run contract that say what was run."""
     return {

@@ -24,8 +24,8 @@ import numpy as np
 from .channel import Channel
 from .errors import ScenarioError
 from .estimator import Estimator
-from .geometry import Obstacles
 from .formation import Formation
+from .geometry import Obstacles
 from .motion import Leader, Motion, RangeSensor
 from .oscillators import OSCILLATORS, Oscillator, Rossler
 from .topology import Detector
@@ -168,9 +168,11 @@ class Scenario:
             raise ScenarioError(f"unknown coupling {self.coupling!r}", key="coupling",
                                 fix='use "continuous" or "sampled"')
         self.steps("duration", self.duration)
-        self.steps("record_interval", self.record_interval)
         base = ("exchange_period", self.exchange_steps) if self.coupling == "sampled" \
             else ("dt", 1)
+        self.steps("record_interval", self.record_interval, unit=base)
+        if self.coupling == "sampled":
+            self.steps("duration", self.duration, unit=base)
         if isinstance(self.motion, (Tracks, Formation)):
             count = len(self.motion.tracks) if isinstance(self.motion, Tracks) \
                 else self.motion.n_agents
@@ -452,14 +454,16 @@ def _describe(hint: Any) -> str:
 
 def with_overrides(scenario: Scenario, *, seed: int | None = None, duration: float | None = None,
                    dt: float | None = None, exchange_period: float | None = None,
-                   coupling: Coupling | None = None) -> Scenario:
+                   coupling: Coupling | None = None,
+                   record_interval: float | None = None) -> Scenario:
     """The scenario with command-line overrides applied (and validated again).
 
     Giving an exchange period selects sampled coupling unless ``coupling`` says otherwise.
     """
     changes: dict[str, Any] = {}
     for key, value in (("seed", seed), ("duration", duration), ("dt", dt),
-                       ("exchange_period", exchange_period), ("coupling", coupling)):
+                       ("exchange_period", exchange_period), ("coupling", coupling),
+                       ("record_interval", record_interval)):
         if value is not None:
             changes[key] = value
     if exchange_period is not None and coupling is None:

@@ -37,9 +37,9 @@ from . import estimator as est_mod
 from .channel import gains as channel_gains
 from .channel import true_sigma
 from .errors import SimulationError
-from .integrate import rk4_step
 from .formation import control as formation_control
 from .formation import drag
+from .integrate import rk4_step
 from .motion import Motion, control, leader_center, repulsion, scan
 from .oscillators import attractor_samples, output
 from .scenario import Scenario
@@ -327,12 +327,94 @@ def _check_finite(state: State, t: float) -> None:
                                   f"t = {t:g}", t=t, agent=agent)
 
 
+def run_sampled(setup: Setup, *, compiled: bool, progress: Progress | None = None) -> Trace:
+    """Sampled coupling: the swarm's exchange, period by period (see :mod:`chaoslink.exchange`).
+
+    Every ``exchange_period`` the plant reports, the medium forms r from what the agents
+    transmitted, the agents command their vehicles; then agents and vehicles integrate
+    one period with those values held. ``compiled`` picks the numba or NumPy steps.
+    """
+    from . import exchange as ex
+
+    sc = setup.scenario
+    k_ex = setup.exchange_every
+    period = k_ex * sc.dt  # t_k = k·period, as every process of the swarm computes it
+    ticks = setup.n_steps // k_ex
+    rec_ticks = setup.record_every // k_ex
+    scan_ticks = max(1, setup.scan_every // k_ex) if setup.kind == "leader" else 0
+    noise_ticks = max(1, setup.noise_every // k_ex) if setup.noise is not None else 0
+    s0 = setup.initial
+    p, v, x, m, n = (np.array(a, dtype=float) for a in s0)
+    count = sc.n_agents
+    rec = _allocate(ticks // rec_ticks + 1, count, sc.oscillator.dim, setup.kind == "leader")
+    push = np.zeros((count, 2))
+    steps = _compiled_steps(setup) if compiled else None
+    report = max(1, ticks // 200)
+    for tick in range(ticks + 1):
+        t = tick * period
+        if scan_ticks and tick % scan_ticks == 0:
+            push = ex.sensed_push(p, v, sc)
+        beta = (setup.noise[(tick * k_ex) // setup.noise_every] if noise_ticks else None)
+        p_medium = ex.plant_positions(p, sc) if setup.moving else p
+        h_tx, sigma_tx = ex.transmit(x, m, n, sc)
+        if setup.moving:
+            r_rx, a = ex.medium_signal(p_medium, h_tx, sc, beta)
+        else:
+            a = setup.base_gains if beta is None else setup.base_gains * np.maximum(1.0 + beta,
+                                                                                    0.0)
+            r_rx = ex.f32(a @ h_tx)
+        relay = ex.medium_relay(p_medium, sigma_tx) if setup.kind == "formation" else None
+        cmd = ex.command(sc, t, t + period, ex.telemetry(p, v), push, setup.offsets, relay)
+        if tick % rec_ticks == 0:
+            k = tick // rec_ticks
+            rec["t"][k] = t
+            rec["p"][k], rec["v"][k], rec["x"][k] = p, v, x
+            rec["m"][k], rec["n"][k], rec["r"][k], rec["gains"][k] = m, n, r_rx, a
+            if rec["leader"] is not None:
+                rec["leader"][k] = ex.leader_of(sc, t)
+        if tick == ticks:
+            break
+        if compiled:
+            steps(x, m, n, r_rx, p, v, cmd, t)
+        else:
+            x, m, n = ex.chaos_steps_numpy(x, m, n, r_rx, k_ex, sc)
+            p, v = ex.plant_steps_numpy(p, v, cmd, t, k_ex, sc)
+        if progress is not None and (tick + 1) % report == 0:
+            _check_finite(State(p, v, x, m, n), t)
+            progress((tick + 1) * k_ex, setup.n_steps)
+    _check_finite(State(p, v, x, m, n), ticks * period)
+    return Trace(sc, **rec, backend="numba" if compiled else "numpy")
+
+
+def _compiled_steps(setup: Setup):
+    from . import kernel as K
+
+    sc = setup.scenario
+    prm = K._parameters(setup)
+    form = K._formation_array(sc) if setup.kind == "formation" else np.zeros((1, 6))
+    kind = K.KINDS[setup.kind]
+    k_ex = setup.exchange_every
+
+    def steps(x, m, n, r, p, v, cmd, t):
+        K.chaos_steps(prm, x, m, n, np.ascontiguousarray(r), k_ex)
+        if setup.kind in ("leader", "formation"):
+            K.plant_steps(sc.dt, kind, p, v, np.ascontiguousarray(cmd.accel), t, k_ex, form)
+        elif setup.kind == "tracks":
+            p[:], v[:] = cmd.position, cmd.velocity
+
+    return steps
+
+
 def simulate(scenario: Scenario, *, backend: str = "auto",
              progress: Progress | None = None) -> Trace:
     """Run ``scenario`` in process. ``backend``: "numba", "numpy" or "auto" (numba if present)."""
     setup = prepare(scenario)
     if backend == "auto":
         backend = "numba" if _numba_available() else "numpy"
+    if backend not in ("numpy", "numba"):
+        raise ValueError(f"unknown backend {backend!r}: use 'numba', 'numpy' or 'auto'")
+    if setup.exchange_every:
+        return run_sampled(setup, compiled=backend == "numba", progress=progress)
     if backend == "numpy":
         return run_reference(setup, progress=progress)
     if backend == "numba":
