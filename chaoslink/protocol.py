@@ -1,0 +1,161 @@
+"""A sans-I/O MAVLink 2 endpoint on pymavlink's generated codec, and the chaos messages.
+
+Bytes in, messages out; messages in, bytes out — no socket here (the services and
+the agent's transport own those). pymavlink's quirks are wrapped once:
+
+* its parser is a byte stream, so a truncated datagram would swallow the start of the
+  next one: every datagram gets a fresh parser and is decoded on its own;
+* ``parse_buffer`` returns None for "nothing yet" and, with robust parsing, bad-data
+  objects instead of raising: both become counted drops by reason;
+* only ``send()`` advances the sequence number, and we never call ``send()``: each
+  :class:`Endpoint` keeps the sequence of its own link.
+
+The chaos exchange uses DEBUG_FLOAT_ARRAY from common.xml (ArduPilot forwards it
+between its ports; private dialects get dropped by routers):
+
+    name "CL_TX"  agent → medium   array_id = agent index, time_usec = sample time (µs)
+                  data[0] = H(x_i), data[1] = σ_i, data[2] = flags (bit 0: σ valid)
+    name "CL_RX"  medium → agent   array_id = agent index, time_usec = sample time (µs)
+                  data[0] = r_i, data[1 : 1+N] = relayed σ_j, data[1+N : 1+2N] = φ_ij
+"""
+
+from __future__ import annotations
+
+import collections
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+TX, RX = b"CL_TX", b"CL_RX"
+FLOATS = 58  # DEBUG_FLOAT_ARRAY data length
+MAX_DATAGRAM = 2048
+
+Message = mavlink.MAVLink_message
+
+
+def _reason(bad: mavlink.MAVLink_bad_data) -> str:
+    text = (bad.reason or "").lower()
+    if "crc" in text:
+        return "bad_crc"
+    if "unknown" in text and "id" in text:
+        return "unknown_id"
+    if "prefix" in text:
+        return "garbage"
+    if "signature" in text or "sign" in text:
+        return "bad_signature"
+    return "malformed"
+
+
+@dataclass
+class Endpoint:
+    """One end of one MAVLink link: decodes datagrams, encodes messages with its own seq."""
+
+    system_id: int
+    component_id: int = 1
+    sequence: int = 0
+    received: int = 0
+    sent: int = 0
+    mavlink1: int = 0
+    drops: collections.Counter = field(default_factory=collections.Counter)
+
+    def __post_init__(self) -> None:
+        self._encoder = mavlink.MAVLink(None, srcSystem=self.system_id,
+                                        srcComponent=self.component_id)
+
+    def receive(self, datagram: bytes) -> list[Message]:
+        """Every message of one datagram; anything else is a counted drop."""
+        if len(datagram) > MAX_DATAGRAM:
+            self.drops["oversized"] += 1
+            return []
+        parser = mavlink.MAVLink(None, srcSystem=self.system_id, srcComponent=self.component_id)
+        parser.robust_parsing = True
+        try:
+            parsed = parser.parse_buffer(datagram) or []
+        except Exception:  # noqa: BLE001  pymavlink raises bare exceptions on some garbage
+            self.drops["malformed"] += 1
+            return []
+        out = []
+        for item in parsed:
+            if isinstance(item, mavlink.MAVLink_bad_data):
+                self.drops[_reason(item)] += 1
+                continue
+            if item.get_msgbuf()[:1] == b"\xfe":
+                self.mavlink1 += 1
+            out.append(item)
+        if parser.buf_len() > 0:
+            self.drops["truncated"] += 1
+        self.received += len(out)
+        return out
+
+    def encode(self, message: Message) -> bytes:
+        """The message as a MAVLink 2 datagram from this endpoint, sequence advanced."""
+        self._encoder.seq = self.sequence
+        data = message.pack(self._encoder)
+        self.sequence = (self.sequence + 1) % 256
+        self.sent += 1
+        return bytes(data)
+
+
+# --------------------------------------------------------------------------- chaos messages
+
+
+def chaos_tx(agent: int, t: float, h: float, sigma: float, sigma_valid: bool = True) -> Message:
+    data = [0.0] * FLOATS
+    data[0], data[1], data[2] = float(h), float(sigma), 1.0 if sigma_valid else 0.0
+    return mavlink.MAVLink_debug_float_array_message(time_us(t), TX, agent, data)
+
+
+def chaos_rx(agent: int, t: float, r: float, sigma: np.ndarray | None = None,
+             bearings: np.ndarray | None = None) -> Message:
+    data = [0.0] * FLOATS
+    data[0] = float(r)
+    if sigma is not None:
+        count = len(sigma)
+        data[1:1 + count] = [float(v) for v in sigma]
+        if bearings is not None:
+            data[1 + count:1 + 2 * count] = [float(v) for v in bearings]
+    return mavlink.MAVLink_debug_float_array_message(time_us(t), RX, agent, data)
+
+
+def time_us(t: float) -> int:
+    """Sample time on the wire: whole microseconds of simulation time."""
+    return int(round(t * 1e6))
+
+
+def is_chaos(message: Message, name: bytes) -> bool:
+    return message.get_type() == "DEBUG_FLOAT_ARRAY" and _name(message) == name
+
+
+def _name(message: Message) -> bytes:
+    name = message.name
+    return name.encode() if isinstance(name, str) else bytes(name).rstrip(b"\0")
+
+
+def finite_values(message: Message, count: int) -> bool:
+    """The first ``count`` floats are all finite (bad values are dropped, not used)."""
+    return bool(np.all(np.isfinite(np.asarray(message.data[:count], dtype=float))))
+
+
+def split_frames(buffer: bytes) -> tuple[list[bytes], bytes]:
+    """Cut a byte stream (TCP, serial) into whole MAVLink frames; returns (frames, rest).
+
+    Bytes before a start marker are skipped; an incomplete frame stays in ``rest``.
+    """
+    frames, i = [], 0
+    while True:
+        starts = [k for k in (buffer.find(b"\xfd", i), buffer.find(b"\xfe", i)) if k >= 0]
+        if not starts:
+            return frames, b""
+        i = min(starts)
+        if len(buffer) - i < 3:
+            return frames, buffer[i:]
+        length = buffer[i + 1]
+        if buffer[i] == 0xFD:
+            size = 12 + length + (13 if buffer[i + 2] & 0x01 else 0)
+        else:
+            size = 8 + length
+        if len(buffer) - i < size:
+            return frames, buffer[i:]
+        frames.append(buffer[i:i + size])
+        i += size

@@ -1,0 +1,234 @@
+"""Transports for MAVLink links, from the connection strings users know, and the I/O loop.
+
+    udpin:HOST:PORT      listen; talk to every peer that has sent us a datagram
+    udpout:HOST:PORT     send to HOST:PORT; replies come back to our ephemeral port
+    tcp:HOST:PORT        connect as a client (a byte stream, split into frames)
+    /dev/ttyUSB0[,BAUD]  a serial port (pyserial), a byte stream like TCP
+
+Everything else in chaoslink is sans-I/O: a :class:`Service` turns datagrams and timer
+ticks into datagrams to send; :func:`serve` is the one loop that owns the sockets. UDP
+sockets are drained on every wake-up (asyncio's default datagram endpoint was measured
+losing most packets under load here; a drained non-blocking socket did not).
+"""
+
+from __future__ import annotations
+
+import logging
+import selectors
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from .errors import ChaoslinkError
+
+log = logging.getLogger(__name__)
+PEER_TIMEOUT = 30.0  # seconds a udpin peer stays a destination without sending
+
+
+class TransportError(ChaoslinkError, OSError):
+    """A connection string that cannot be opened (bad syntax, port in use, no device)."""
+
+
+@dataclass(frozen=True)
+class Address:
+    kind: str  # "udpin", "udpout", "tcp", "serial"
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 57600
+
+    def __str__(self) -> str:
+        if self.kind == "serial":
+            return f"{self.device},{self.baud}"
+        return f"{self.kind}:{self.host}:{self.port}"
+
+
+def parse(text: str) -> Address:
+    """A connection string as an :class:`Address` (see the module docstring)."""
+    if text.startswith("/dev/") or text.upper().startswith("COM"):
+        device, _, baud = text.partition(",")
+        try:
+            return Address("serial", device=device, baud=int(baud) if baud else 57600)
+        except ValueError:
+            raise TransportError(f"bad baud rate in {text!r} (fix: /dev/ttyUSB0,57600)") from None
+    kind, _, rest = text.partition(":")
+    host, _, port = rest.rpartition(":")
+    if kind not in ("udpin", "udpout", "tcp") or not host or not port.isdigit():
+        raise TransportError(f"bad connection string {text!r} (fix: udpin:HOST:PORT, "
+                             "udpout:HOST:PORT, tcp:HOST:PORT or /dev/ttyUSB0,BAUD)")
+    if not 0 <= int(port) <= 65535:
+        raise TransportError(f"port out of range in {text!r}")
+    return Address(kind, host, int(port))
+
+
+class Transport(Protocol):
+    def fileno(self) -> int: ...
+    def read(self) -> list[tuple[bytes, object]]: ...
+    def send(self, data: bytes, peer: object | None = None) -> None: ...
+    def close(self) -> None: ...
+
+
+@dataclass
+class UdpTransport:
+    """A UDP socket: ``udpin`` answers its peers, ``udpout`` talks to one address."""
+
+    address: Address
+    peers: dict = field(default_factory=dict)
+    dropped_sends: int = 0
+
+    def __post_init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        self.sock.setblocking(False)
+        try:
+            if self.address.kind == "udpin":
+                if self.address.host in ("0.0.0.0", ""):
+                    log.warning("listening on all interfaces (%s): anyone on the network can "
+                                "reach this link", self.address)
+                self.sock.bind((self.address.host, self.address.port))
+                self.target = None
+            else:
+                self.sock.bind(("127.0.0.1" if self.address.host in ("127.0.0.1", "localhost")
+                                else "0.0.0.0", 0))
+                self.target = (self.address.host, self.address.port)
+        except OSError as exc:
+            self.sock.close()
+            raise TransportError(f"cannot open {self.address}: {exc.strerror}") from None
+
+    @property
+    def port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def read(self) -> list[tuple[bytes, object]]:
+        out = []
+        now = time.monotonic()
+        while True:
+            try:
+                data, peer = self.sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except ConnectionRefusedError:
+                continue  # an ICMP for an earlier send; the peer is not there (yet)
+            if self.address.kind == "udpin":
+                self.peers[peer] = now
+            out.append((data, peer))
+
+    def destinations(self) -> list:
+        if self.target is not None:
+            return [self.target]
+        now = time.monotonic()
+        for peer, seen in list(self.peers.items()):
+            if now - seen > PEER_TIMEOUT:
+                del self.peers[peer]
+        return list(self.peers)
+
+    def send(self, data: bytes, peer: object | None = None) -> None:
+        for destination in ([peer] if peer is not None else self.destinations()):
+            try:
+                self.sock.sendto(data, destination)
+            except (BlockingIOError, ConnectionRefusedError, OSError):
+                self.dropped_sends += 1
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@dataclass
+class StreamTransport:
+    """TCP client or serial port: a byte stream cut into MAVLink frames."""
+
+    address: Address
+    buffer: bytes = b""
+
+    def __post_init__(self) -> None:
+        if self.address.kind == "tcp":
+            try:
+                self.sock = socket.create_connection((self.address.host, self.address.port),
+                                                     timeout=10)
+            except OSError as exc:
+                raise TransportError(f"cannot connect to {self.address}: {exc}") from None
+            self.sock.setblocking(False)
+            self._read = lambda: self.sock.recv(65536)
+            self._write = self.sock.sendall
+            self._fileno = self.sock.fileno
+        else:
+            try:
+                import serial
+            except ImportError:
+                raise TransportError("serial links need pyserial (pip install pyserial)") from None
+            try:
+                self.port = serial.Serial(self.address.device, self.address.baud, timeout=0)
+            except serial.SerialException as exc:
+                raise TransportError(f"cannot open {self.address}: {exc}") from None
+            self._read = lambda: self.port.read(4096)
+            self._write = self.port.write
+            self._fileno = self.port.fileno
+
+    def fileno(self) -> int:
+        return self._fileno()
+
+    def read(self) -> list[tuple[bytes, object]]:
+        from .protocol import split_frames
+
+        try:
+            chunk = self._read()
+        except (BlockingIOError, InterruptedError):
+            chunk = b""
+        frames, self.buffer = split_frames(self.buffer + (chunk or b""))
+        return [(frame, None) for frame in frames]
+
+    def send(self, data: bytes, peer: object | None = None) -> None:
+        self._write(data)
+
+    def close(self) -> None:
+        (self.sock if self.address.kind == "tcp" else self.port).close()
+
+
+def open_transport(text: str | Address) -> Transport:
+    address = parse(text) if isinstance(text, str) else text
+    if address.kind in ("udpin", "udpout"):
+        return UdpTransport(address)
+    return StreamTransport(address)
+
+
+# --------------------------------------------------------------------------- the loop
+
+Outgoing = list[tuple[str, bytes, object | None]]  # (link, datagram, peer or None for all)
+
+
+class Service(Protocol):
+    """A sans-I/O participant: datagrams and ticks in, datagrams out."""
+
+    def on_datagram(self, link: str, data: bytes, peer: object, now: float) -> Outgoing: ...
+    def on_timer(self, now: float) -> Outgoing: ...
+    def deadline(self) -> float: ...
+    def done(self) -> bool: ...
+
+
+def serve(service: Service, transports: dict[str, Transport], *,
+          clock: Callable[[], float] = time.monotonic,
+          stop: Callable[[], bool] = lambda: False) -> None:
+    """Run ``service`` on ``transports`` until it is done or ``stop()`` says so."""
+    selector = selectors.DefaultSelector()
+    for name, transport in transports.items():
+        selector.register(transport.fileno(), selectors.EVENT_READ, name)
+    try:
+        while not service.done() and not stop():
+            wait = max(0.0, min(service.deadline() - clock(), 0.5))
+            for key, _ in selector.select(wait):
+                link = key.data
+                for data, peer in transports[link].read():
+                    _send(transports, service.on_datagram(link, data, peer, clock()))
+            _send(transports, service.on_timer(clock()))
+    finally:
+        selector.close()
+
+
+def _send(transports: dict[str, Transport], outgoing: Outgoing) -> None:
+    for link, data, peer in outgoing:
+        transports[link].send(data, peer)
