@@ -40,6 +40,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
+from .channel import true_sigma
 from .errors import RecordingError
 from .metrics import Samples, attractor_scale, group_error
 from .topology import estimated_distances, three_node_adjacency
@@ -107,28 +108,42 @@ def write(path: Path, trace: Any, summary: dict, info: RunInfo) -> str:
     """Write ``trace`` (a :class:`chaoslink.simulate.Trace`) to ``path``; returns the
     recording id."""
     recording_id = str(uuid.uuid4())
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id, send_properties=True)
-    truth = trace.sigma_true
-    scale = float(truth[np.isfinite(truth)].max()) if np.isfinite(truth).any() else None
-    ident = trace.scenario.identification is not None and trace.scenario.n_agents == 3
-    rec.save(str(path), default_blueprint=blueprint(trace.scenario.n_agents, scale, ident))
-    rec.send_recording_name(f"{info.scenario_name} seed {trace.scenario.seed}")
-    rec.send_property(PROPERTY, rr.AnyValues(
-        scenario=info.scenario_name, scenario_toml=info.scenario_text,
-        overrides=json.dumps(info.overrides, sort_keys=True), mode=info.mode,
-        version=info.version, seed=trace.scenario.seed, dt=trace.scenario.dt,
-        duration=trace.scenario.duration, record_interval=trace.scenario.record_interval,
-        backend=trace.backend, wall_time=info.wall_time))
-    _world(rec, trace)
-    _vehicles(rec, trace)
+    rec = open_run(path, recording_id, trace.scenario, trace.sigma_true, info,
+                   backend=trace.backend)
+    sc = trace.scenario
+    static_world(rec, sc)
+    t = trace.t
+    plant_columns(rec, t, trace.p, trace.leader)
+    channel_columns(rec, t, trace.p, trace.gains)
+    for i in range(sc.n_agents):
+        agent_columns(rec, i, t, trace.x[:, i], trace.sigma[:, i], trace.rho[:, i])
+    derived_columns(rec, sc, t, trace.x, trace.sigma, trace.p)
     _events(rec, summary["events"])
     rec.flush()
     rec.disconnect()
     return recording_id
 
 
-def _world(rec: rr.RecordingStream, trace: Any) -> None:
-    sc = trace.scenario
+def open_run(path: Path, recording_id: str, scenario: Any, sigma_true: np.ndarray,
+             info: RunInfo, **extra: Any) -> rr.RecordingStream:
+    """The run's recording stream, saving to ``path`` with blueprint, name and properties."""
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id, send_properties=True)
+    finite = np.isfinite(sigma_true)
+    scale = float(sigma_true[finite].max()) if finite.any() else None
+    ident = scenario.identification is not None and scenario.n_agents == 3
+    rec.save(str(path), default_blueprint=blueprint(scenario.n_agents, scale, ident))
+    rec.send_recording_name(f"{info.scenario_name} seed {scenario.seed}")
+    rec.send_property(PROPERTY, rr.AnyValues(
+        scenario=info.scenario_name, scenario_toml=info.scenario_text,
+        overrides=json.dumps(info.overrides, sort_keys=True), mode=info.mode,
+        version=info.version, seed=scenario.seed, dt=scenario.dt,
+        duration=scenario.duration, record_interval=scenario.record_interval,
+        wall_time=info.wall_time, **extra))
+    return rec
+
+
+def static_world(rec: rr.RecordingStream, sc: Any) -> None:
+    """What does not change: the y-up transform, obstacle outlines, vehicle labels."""
     rec.log("world", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)  # y up on screen
     strips = [np.vstack([poly, poly[:1]]) for poly in sc.obstacles.polygons]
     if strips:
@@ -138,26 +153,79 @@ def _world(rec: rr.RecordingStream, trace: Any) -> None:
     rec.log("world/vehicles", rr.Points2D.from_fields(
         labels=[str(i) for i in range(count)], radii=[rr.Radius.ui_points(5.0)] * count,
         colors=[_colour(i) for i in range(count)], show_labels=True), static=True)
-    rec.send_columns("world/vehicles", indexes=[_times(trace.t)],
-                     columns=rr.Points2D.columns(positions=trace.p.reshape(-1, 2))
-                     .partition([count] * len(trace.t)))
-    if trace.leader is not None:
+    if getattr(sc.motion, "kind", None) == "leader":
         rec.log("world/leader", rr.Points2D.from_fields(
             colors=[(240, 200, 40)], radii=[rr.Radius.ui_points(4.0)], labels=["leader"]),
             static=True)
-        rec.send_columns("world/leader", indexes=[_times(trace.t)],
-                         columns=rr.Points2D.columns(positions=trace.leader))
-    i, j = np.triu_indices(count, k=1)
-    segments = np.stack([trace.p[:, i], trace.p[:, j]], axis=2)  # (T, P, 2, 2)
-    linked = trace.gains[:, i, j] > 0
-    colours = np.where(linked[..., None], np.array(CLEAR), np.array(BLOCKED)).astype(np.uint8)
-    n_pairs = len(i)
     rec.log("world/links", rr.LineStrips2D.from_fields(radii=rr.Radius.ui_points(1.0)),
             static=True)
-    rec.send_columns("world/links", indexes=[_times(trace.t)],
+
+
+def plant_columns(rec: rr.RecordingStream, t: np.ndarray, p: np.ndarray,
+                  leader: np.ndarray | None) -> None:
+    """Where the vehicles are (T, N, 2) and the virtual leader (T, 2): the plant's share."""
+    count = p.shape[1]
+    rec.send_columns("world/vehicles", indexes=[_times(t)],
+                     columns=rr.Points2D.columns(positions=p.reshape(-1, 2))
+                     .partition([count] * len(t)))
+    if leader is not None:
+        rec.send_columns("world/leader", indexes=[_times(t)],
+                         columns=rr.Points2D.columns(positions=leader))
+    for i in range(count):
+        _scalars(rec, f"vehicles/{i}/position/y", t, p[:, i, 0])
+        _scalars(rec, f"vehicles/{i}/position/z", t, p[:, i, 1])
+
+
+def channel_columns(rec: rr.RecordingStream, t: np.ndarray, p: np.ndarray,
+                    gains: np.ndarray) -> None:
+    """The true channel (T, N, N) and the links on the map: the medium's share."""
+    count = gains.shape[1]
+    i, j = np.triu_indices(count, k=1)
+    segments = np.stack([p[:, i], p[:, j]], axis=2)  # (T, P, 2, 2)
+    linked = gains[:, i, j] > 0
+    colours = np.where(linked[..., None], np.array(CLEAR), np.array(BLOCKED)).astype(np.uint8)
+    rec.send_columns("world/links", indexes=[_times(t)],
                      columns=rr.LineStrips2D.columns(strips=_strips(segments.reshape(-1, 2, 2)),
                                                      colors=colours.reshape(-1, 4))
-                     .partition([n_pairs] * len(trace.t)))
+                     .partition([len(i)] * len(t)))
+    truth = true_sigma(gains)
+    neighbours = (gains > 0).sum(axis=-1)
+    for k in range(count):
+        _scalars(rec, f"vehicles/{k}/neighbours", t, neighbours[:, k])
+        defined = np.isfinite(truth[:, k])
+        if defined.any():
+            _scalars(rec, f"vehicles/{k}/sigma_true", t[defined], truth[defined, k])
+    for p_, q in zip(i, j):
+        _scalars(rec, f"adjacency/{p_}-{q}/true", t, gains[:, p_, q])
+
+
+def agent_columns(rec: rr.RecordingStream, i: int, t: np.ndarray, x: np.ndarray,
+                  sigma: np.ndarray, rho: np.ndarray) -> None:
+    """One agent's oscillator (T, dim), σ_i and ρ_i: the agent's share."""
+    for k in range(x.shape[1]):
+        _scalars(rec, f"vehicles/{i}/oscillator/x{k + 1}", t, x[:, k])
+    _scalars(rec, f"vehicles/{i}/sigma", t, sigma)
+    _scalars(rec, f"vehicles/{i}/rho", t, rho)
+
+
+def derived_columns(rec: rr.RecordingStream, sc: Any, t: np.ndarray, x: np.ndarray,
+                    sigma: np.ndarray, p: np.ndarray) -> None:
+    """What needs every agent at once: the sync error and, for three agents, every link
+    reconstructed from the broadcast σ (the estimate each of them computes)."""
+    count = sc.n_agents
+    a, b = np.triu_indices(count, k=1)
+    if sc.identification is not None and count == 3:
+        a_hat = three_node_adjacency(sigma)
+        d_hat, linked = estimated_distances(a_hat, sc.channel.tau,
+                                            sc.identification.blocked_fraction)
+        for p_, q in zip(a, b):
+            finite = np.isfinite(a_hat[:, p_, q])
+            _scalars(rec, f"adjacency/{p_}-{q}/estimate", t[finite], a_hat[finite, p_, q])
+            on = linked[:, p_, q]
+            _scalars(rec, f"adjacency/{p_}-{q}/distance", t[on], d_hat[on, p_, q])
+            _scalars(rec, f"adjacency/{p_}-{q}/distance_true", t,
+                     np.linalg.norm(p[:, p_] - p[:, q], axis=1))
+    _scalars(rec, "sync/error", t, group_error(x, np.arange(count), attractor_scale(x)))
 
 
 def _strips(segments: np.ndarray) -> pa.Array:
@@ -175,41 +243,8 @@ def _colour(i: int) -> tuple[int, int, int]:
     return palette[i % len(palette)]
 
 
-def _vehicles(rec: rr.RecordingStream, trace: Any) -> None:
-    t = trace.t
-    sigma, rho, truth = trace.sigma, trace.rho, trace.sigma_true
-    neighbours = trace.neighbours
-    for i in range(trace.scenario.n_agents):
-        for k in range(trace.x.shape[2]):
-            _scalars(rec, f"vehicles/{i}/oscillator/x{k + 1}", t, trace.x[:, i, k])
-        _scalars(rec, f"vehicles/{i}/sigma", t, sigma[:, i])
-        _scalars(rec, f"vehicles/{i}/rho", t, rho[:, i])
-        _scalars(rec, f"vehicles/{i}/neighbours", t, neighbours[:, i])
-        _scalars(rec, f"vehicles/{i}/position/y", t, trace.p[:, i, 0])
-        _scalars(rec, f"vehicles/{i}/position/z", t, trace.p[:, i, 1])
-        defined = np.isfinite(truth[:, i])
-        if defined.any():
-            _scalars(rec, f"vehicles/{i}/sigma_true", t[defined], truth[defined, i])
-    a, b = np.triu_indices(trace.scenario.n_agents, k=1)
-    for p, q in zip(a, b):
-        _scalars(rec, f"adjacency/{p}-{q}/true", t, trace.gains[:, p, q])
-    sc = trace.scenario
-    if sc.identification is not None and sc.n_agents == 3:
-        a_hat = three_node_adjacency(sigma)
-        d_hat, linked = estimated_distances(a_hat, sc.channel.tau,
-                                            sc.identification.blocked_fraction)
-        for p, q in zip(a, b):
-            finite = np.isfinite(a_hat[:, p, q])
-            _scalars(rec, f"adjacency/{p}-{q}/estimate", t[finite], a_hat[finite, p, q])
-            on = linked[:, p, q]
-            _scalars(rec, f"adjacency/{p}-{q}/distance", t[on], d_hat[on, p, q])
-            _scalars(rec, f"adjacency/{p}-{q}/distance_true", t,
-                     np.linalg.norm(trace.p[:, p] - trace.p[:, q], axis=1))
-    scale = attractor_scale(trace.x)
-    _scalars(rec, "sync/error", t, group_error(trace.x, np.arange(trace.x.shape[1]), scale))
-
-
-def _events(rec: rr.RecordingStream, events: list[dict]) -> None:
+def event_columns(rec: rr.RecordingStream, events: list[dict]) -> None:
+    """Detected link events (dicts with agent, kind, t, t_change) as a text log."""
     if not events:
         return
     text = [f"agent {e['agent']} {e['kind']} a link (change near t = {e['t_change']:.1f})"
@@ -217,6 +252,103 @@ def _events(rec: rr.RecordingStream, events: list[dict]) -> None:
     levels = ["WARN" if e["kind"] == "lost" else "INFO" for e in events]
     rec.send_columns("events", indexes=[_times([e["t"] for e in events])],
                      columns=rr.TextLog.columns(text=text, level=levels))
+
+
+_events = event_columns
+
+
+# --------------------------------------------------------------------------- swarm parts
+
+
+class Part:
+    """One process's share of a swarm run: its own ``.rrd`` under the run's recording id.
+
+    Rows are buffered and sent as columns every ``batch`` rows (and on close), each
+    batch flushed to disk, so a process that dies loses at most one batch. The
+    launcher merges the parts into the run's recording (:func:`merge_parts`).
+    """
+
+    def __init__(self, path: str | Path, recording_id: str, *, batch: int = 50) -> None:
+        self.path, self.batch = Path(path), batch
+        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id,
+                                      send_properties=False)
+        self.rec.save(str(self.path))
+        self.rows: list[tuple] = []
+
+    def add(self, t: float, *values: Any) -> None:
+        self.rows.append((t, *values))
+        if len(self.rows) >= self.batch:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.rows:
+            columns = list(zip(*self.rows))
+            self.rows = []
+            self.emit(np.array(columns[0], dtype=float), *columns[1:])
+        self.rec.flush()
+
+    def emit(self, t: np.ndarray, *columns: tuple) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def close(self) -> None:
+        self.flush()
+        self.rec.disconnect()
+
+
+class PlantPart(Part):
+    """add(t, p (N, 2), leader (2,) or None)."""
+
+    def emit(self, t, p, leader):
+        plant_columns(self.rec, t, np.array(p), None if leader[0] is None else np.array(leader))
+
+
+class ChannelPart(Part):
+    """add(t, positions the medium used (N, 2), gains (N, N), link statistics dict)."""
+
+    def emit(self, t, p, gains, stats):
+        channel_columns(self.rec, t, np.array(p), np.array(gains))
+        for key in stats[0]:
+            for i, values in enumerate(zip(*(row[key] for row in stats))):
+                _scalars(self.rec, f"channel/{i}/{key}", t, np.array(values, dtype=float))
+
+
+class AgentPart(Part):
+    """add(t, x (dim,), σ, ρ); events as the agent detects them."""
+
+    def __init__(self, path, recording_id, index: int, **kw) -> None:
+        super().__init__(path, recording_id, **kw)
+        self.index = index
+
+    def emit(self, t, x, sigma, rho):
+        agent_columns(self.rec, self.index, t, np.array(x), np.array(sigma), np.array(rho))
+
+    def events(self, events: list[dict]) -> None:
+        event_columns(self.rec, events)
+
+
+def merge_parts(path: Path, recording_id: str, scenario: Any, parts: list[Path],
+                info: RunInfo, **extra: Any) -> list[str]:
+    """The run's recording from its parts: properties, blueprint, static world, every
+    part's chunks and the derived columns. Returns the parts that could not be read."""
+    chunks, unreadable = [], []
+    for part in parts:
+        try:
+            reader = RrdReader(str(part))
+            stores = [s for s in reader.recordings() if s.recording_id == recording_id]
+            if stores:
+                chunks.extend(reader.stream(store=stores[0]).to_chunks())
+        except Exception:  # noqa: BLE001  a part cut short by a crash: keep the others
+            unreadable.append(str(part))
+    columns = _columns(chunks)
+    samples = _samples(columns, path)
+    truth = true_sigma(samples.gains)
+    rec = open_run(path, recording_id, scenario, truth, info, **extra)
+    static_world(rec, scenario)
+    rec.send_chunks(chunks)
+    derived_columns(rec, scenario, samples.t, samples.x, samples.sigma, samples.p)
+    rec.flush()
+    rec.disconnect()
+    return unreadable
 
 
 # --------------------------------------------------------------------------- reading back
@@ -244,24 +376,34 @@ def read(path: Path) -> Recorded:
         raise
     except Exception as exc:  # rerun raises its own exception types for unreadable files
         raise RecordingError(f"{path}: not a readable Rerun recording ({exc})") from exc
-    columns: dict[str, list[tuple[np.ndarray, Any]]] = {}
-    properties: dict = {}
+    columns = _columns(chunks)
+    properties = columns.pop(PROPERTIES, {})
+    if not properties:
+        raise RecordingError(f"{path}: not a chaoslink recording (no {PROPERTY} properties)")
+    return Recorded(_samples(columns, path), properties, _read_events(columns),
+                    stores[0].recording_id)
+
+
+PROPERTIES = f"/__properties/{PROPERTY}"
+
+
+def _columns(chunks: list) -> dict:
+    """Scalar-like columns per entity, ``{entity: [(times ns, {column: array})]}``; the
+    run properties under ``PROPERTIES``."""
+    columns: dict[str, Any] = {}
     for chunk in chunks:
         batch = chunk.to_record_batch()
         entity = (batch.schema.metadata or {}).get(b"rerun:entity_path", b"").decode()
-        if entity == f"/__properties/{PROPERTY}":
-            properties = {f.name.split(":")[-1]: _single(batch.column(f.name)[0].as_py())
-                          for f in batch.schema if not f.name.startswith("rerun.")}
+        if entity == PROPERTIES:
+            columns[PROPERTIES] = {f.name.split(":")[-1]: _single(batch.column(f.name)[0].as_py())
+                                   for f in batch.schema if not f.name.startswith("rerun.")}
             continue
         if TIMELINE not in batch.schema.names:
             continue
         times = batch.column(TIMELINE).cast(pa.int64()).to_numpy()
         value_col = [n for n in batch.schema.names if n not in (TIMELINE, "rerun.controls.RowId")]
         columns.setdefault(entity, []).append((times, {n: batch.column(n) for n in value_col}))
-    if not properties:
-        raise RecordingError(f"{path}: not a chaoslink recording (no {PROPERTY} properties)")
-    return Recorded(_samples(columns, path), properties, _read_events(columns),
-                    stores[0].recording_id)
+    return columns
 
 
 def _single(value: Any) -> Any:

@@ -1,0 +1,402 @@
+"""The agent: one vehicle's oscillator, estimator and controller, with two MAVLink links.
+
+Theory of operation
+-------------------
+The agent flies its vehicle exactly as it would a real autopilot (through
+:mod:`chaoslink.vehicle`'s adapter, chosen from the vehicle's HEARTBEAT):
+
+    waiting   → heartbeat seen       → configuring (ask LOCAL_POSITION_NED and, with a
+                                        range finder, OBSTACLE_DISTANCE every period)
+    configuring → first position     → arming (MAV_CMD_COMPONENT_ARM_DISARM, repeated)
+    arming    → HEARTBEAT armed      → prestreaming (PX4: setpoints for 1 s) → moding
+    moding    → HEARTBEAT in GUIDED/OFFBOARD → flying
+
+Each transition is confirmed from HEARTBEAT, not from a COMMAND_ACK (ArduPilot silently
+ignores setpoints outside GUIDED). While flying, every exchange period t_k it needs
+three things stamped t_k: its vehicle's position (and scan), and r_i from the medium.
+With them it commands the vehicle (:func:`chaoslink.exchange.command`), integrates its
+oscillator and estimator over the period with r held (the same compiled step as the
+in-process sampled mode), records, and transmits H(x_i), σ_i for t_{k+1}. In lockstep
+it waits for those inputs and repeats its own last messages if they do not come; in
+real time a timer drives it and the last inputs are held.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import struct
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from . import exchange as ex
+from . import kernel as K
+from .motion import ray_directions, repulsion
+from .protocol import RX, Endpoint, chaos_tx, finite_values, is_chaos
+from .runs import load_scenario
+from .simulate import prepare
+from .topology import EventDetector
+from .vehicle import ACCEL_ONLY, POSITION_VELOCITY, Adapter, adapter_for
+from .wire import SECTORS, ranges_from_cm, sector_of_ray
+
+log = logging.getLogger("chaoslink.agent")
+RETRY = 0.25  # s between repeats of an unanswered command or message
+COMPANION = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+
+STATES = ("waiting", "configuring", "arming", "prestreaming", "moding", "flying", "done")
+
+
+@dataclass
+class Samples:
+    """What the agent records, one row per record time."""
+
+    t: list = field(default_factory=list)
+    x: list = field(default_factory=list)
+    sigma: list = field(default_factory=list)
+    rho: list = field(default_factory=list)
+    events: list = field(default_factory=list)
+
+
+class Agent:
+    """The sans-I/O agent of vehicle ``index`` (see the module docstring)."""
+
+    def __init__(self, scenario, index: int, *, lockstep: bool = True, time_scale: float = 1.0,
+                 adapter: Adapter | None = None, tlog=None, part=None) -> None:
+        self.sc, self.i = scenario, index
+        self.setup = prepare(scenario)
+        init = self.setup.initial
+        rows = slice(index, index + 1)
+        self.x, self.m, self.n = init.x[rows].copy(), init.m[rows].copy(), init.n[rows].copy()
+        self.offsets = self.setup.offsets[rows]
+        self.prm = K._parameters(self.setup)
+        self.k_ex = max(1, self.setup.exchange_every or 1)
+        self.period = self.k_ex * scenario.dt
+        self.ticks_total = self.setup.n_steps // self.k_ex
+        self.rec_ticks = max(1, self.setup.record_every // self.k_ex)
+        leader = self.setup.kind == "leader"
+        self.scan_ticks = max(1, self.setup.scan_every // self.k_ex) if leader else 0
+        self.lockstep, self.time_scale = lockstep, time_scale
+        self.sysid = index + 1
+        self.vehicle_link = Endpoint(self.sysid, COMPANION)
+        self.medium_link = Endpoint(self.sysid, COMPANION)
+        self.adapter = adapter
+        self.forced_adapter = adapter is not None
+        self.state = "waiting"
+        self.heartbeat = None
+        self.tick = 0
+        self.telemetry: dict[int, ex.Telemetry] = {}
+        self.scans: dict[int, np.ndarray] = {}
+        self.signal: dict[int, tuple[float, ex.Relay | None]] = {}
+        self.push = np.zeros((1, 2))
+        self.last_setpoint: bytes | None = None
+        self.last_tx: bytes | None = None
+        self.next_retry = 0.0
+        self.prestream_until: float | None = None
+        self.started_wall: float | None = None
+        self.samples = Samples()
+        self.detector = EventDetector(index, scenario.detector, scenario.record_interval)
+        self.tlog = tlog
+        self.part = part
+
+    # ------------------------------------------------------------------ service API
+
+    def deadline(self) -> float:
+        if self.state == "flying" and not self.lockstep and self.started_wall is not None:
+            return min(self.next_retry, self._wall_of(self.tick))
+        return self.next_retry
+
+    def done(self) -> bool:
+        return self.state == "done"
+
+    def on_datagram(self, link: str, data: bytes, peer, now: float):
+        out = []
+        if link == "vehicle":
+            self._log(data)
+            for message in self.vehicle_link.receive(data):
+                out.extend(self._from_vehicle(message, now))
+        else:
+            for message in self.medium_link.receive(data):
+                self._from_medium(message)
+        if self.state == "flying" and self.lockstep:
+            out.extend(self._lockstep(now))
+        return self._logged(out)
+
+    def on_timer(self, now: float):
+        out = []
+        if now >= self.next_retry:
+            self.next_retry = now + RETRY
+            out.extend(self._retry(now))
+        if self.state == "flying" and not self.lockstep:
+            out.extend(self._realtime(now))
+        return self._logged(out)
+
+    # ------------------------------------------------------------------ vehicle link
+
+    def _from_vehicle(self, message, now: float):
+        kind = message.get_type()
+        if message.get_srcSystem() != self.sysid:
+            return []
+        if kind == "HEARTBEAT" and message.get_srcComponent() == 1:
+            self.heartbeat = message
+            if not self.forced_adapter:
+                self.adapter = adapter_for(message)
+            return self._advance_state(now)
+        if kind == "LOCAL_POSITION_NED":
+            tick = self._tick_of_ms(message.time_boot_ms)
+            self.telemetry[tick] = ex.Telemetry(np.array([[message.y, message.x]]),
+                                                np.array([[message.vy, message.vx]]))
+            if self.state == "configuring":
+                return self._advance_state(now)
+        if kind == "OBSTACLE_DISTANCE":
+            self.scans[self._tick_of_ms(message.time_usec / 1000.0)] = self._ranges(message)
+        return []
+
+    def _ranges(self, message) -> np.ndarray:
+        sensor = self.sc.motion.sensor
+        cm = np.array([message.distances[int(sector_of_ray(k))] for k in range(SECTORS)])
+        return ranges_from_cm(cm[:sensor.n_rays], sensor.max_range)[None, :]
+
+    def _advance_state(self, now: float):
+        """The handshake of the module docstring, driven by what HEARTBEAT says."""
+        hb = self.heartbeat
+        if self.state == "waiting" and hb is not None:
+            self.state = "configuring"
+            return self._configure()
+        if self.state == "configuring" and self.telemetry:
+            self.state = "arming"
+        if self.state == "arming" and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
+            self.state = "prestreaming"
+            self.prestream_until = now + self.adapter.prestream
+        if self.state == "moding" and self.adapter.following(hb):
+            self.state = "flying"
+            log.info("agent %d: vehicle %d follows setpoints (%s)", self.i, self.sysid,
+                     self.adapter.name)
+            self.started_wall = now
+            return [self._tx(0)]
+        return []
+
+    def _configure(self):
+        out = [self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                             mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self.period * 1e6)]
+        if self.scan_ticks:
+            out.append(self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                     mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE,
+                                     self.sc.motion.sensor.period * 1e6))
+        return out
+
+    def _retry(self, now: float):
+        """Repeat whatever the current state is waiting for."""
+        if self.state == "waiting":
+            beat = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                                     mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+            return [("vehicle", self.vehicle_link.encode(beat), None)]
+        if self.state == "configuring":
+            return self._configure()
+        if self.state == "arming":
+            return [self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)]
+        if self.state == "prestreaming":
+            out = [self._setpoint(np.zeros((1, 2)), 0)]
+            if now >= self.prestream_until:
+                self.state = "moding"
+            return out
+        if self.state == "moding":
+            return [self._setpoint(np.zeros((1, 2)), 0),
+                    self._command(mavlink.MAV_CMD_DO_SET_MODE, *self.adapter.set_mode())]
+        if self.state == "flying" and self.lockstep:
+            out = []
+            if self.last_tx is not None and self.tick not in self.signal:
+                out.append(("medium", self.last_tx, None))
+            if self.last_setpoint is not None:
+                out.append(("vehicle", self.last_setpoint, None))
+            if self.tick not in self.telemetry:
+                out.append(self._command(mavlink.MAV_CMD_REQUEST_MESSAGE,
+                                         mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED))
+            if self.scan_ticks and self.tick % self.scan_ticks == 0 and self.tick not in self.scans:
+                out.append(self._command(mavlink.MAV_CMD_REQUEST_MESSAGE,
+                                         mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE))
+            return out
+        return []
+
+    def _command(self, command: int, *params: float):
+        padded = (list(params) + [0.0] * 7)[:7]
+        message = mavlink.MAVLink_command_long_message(self.sysid, 1, command, 0, *padded)
+        return ("vehicle", self.vehicle_link.encode(message), None)
+
+    def _setpoint(self, accel: np.ndarray, t_ms: int, cmd: ex.Command | None = None):
+        if cmd is not None and cmd.position is not None:
+            p, v = cmd.position[0], cmd.velocity[0]
+            message = mavlink.MAVLink_set_position_target_local_ned_message(
+                t_ms, self.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, POSITION_VELOCITY,
+                float(p[1]), float(p[0]), -float(ex.site_of(self.sc).altitude),
+                float(v[1]), float(v[0]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        else:
+            message = mavlink.MAVLink_set_position_target_local_ned_message(
+                t_ms, self.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, ACCEL_ONLY, 0.0, 0.0, 0.0,
+                0.0, 0.0, 0.0, float(accel[0, 1]), float(accel[0, 0]), 0.0, 0.0, 0.0)
+        return ("vehicle", self.vehicle_link.encode(message), None)
+
+    # ------------------------------------------------------------------ chaos link
+
+    def _from_medium(self, message) -> None:
+        if not is_chaos(message, RX) or int(message.array_id) != self.i:
+            return
+        if not finite_values(message, 1 + 2 * self.sc.n_agents):
+            self.medium_link.drops["bad_values"] += 1
+            return
+        tick = self._tick_of_us(message.time_usec)
+        relay = None
+        if self.setup.kind == "formation" or self.sc.identification is not None:
+            count = self.sc.n_agents
+            sigma = np.array(message.data[1:1 + count], dtype=float)
+            bearings = np.zeros((count, count))
+            bearings[self.i] = np.array(message.data[1 + count:1 + 2 * count], dtype=float)
+            relay = ex.Relay(sigma, bearings)
+        self.signal[tick] = (float(message.data[0]), relay)
+
+    def _tx(self, tick: int):
+        h, sigma = ex.transmit(self.x, self.m, self.n, self.sc)
+        self.last_tx = self.medium_link.encode(chaos_tx(self.i, tick * self.period, h[0],
+                                                        sigma[0]))
+        return ("medium", self.last_tx, None)
+
+    # ------------------------------------------------------------------ one period
+
+    def _lockstep(self, now: float):
+        out = []
+        while self.state == "flying":
+            k = self.tick
+            scan_due = self.scan_ticks and k % self.scan_ticks == 0
+            if k not in self.signal or k not in self.telemetry or (scan_due and k not in self.scans):
+                break
+            out.extend(self._period(k, self.telemetry[k], self.scans.get(k), self.signal[k]))
+            self.next_retry = now + RETRY
+        return out
+
+    def _wall_of(self, tick: int) -> float:
+        return self.started_wall + tick * self.period / self.time_scale
+
+    def _realtime(self, now: float):
+        out = []
+        while self.state == "flying" and now >= self._wall_of(self.tick):
+            k = self.tick
+            telem = self.telemetry[max(self.telemetry)] if self.telemetry else \
+                ex.Telemetry(np.zeros((1, 2)), np.zeros((1, 2)))
+            scan = self.scans[max(self.scans)] if self.scans else None
+            signal = self.signal[max(self.signal)] if self.signal else (0.0, None)
+            out.extend(self._period(k, telem, scan if self.scan_ticks and
+                                    k % self.scan_ticks == 0 else None, signal))
+        return out
+
+    def _period(self, k: int, telem: ex.Telemetry, ranges, signal):
+        """Command, integrate, record, transmit: one exchange period from t_k."""
+        t = k * self.period
+        r, relay = signal
+        if ranges is not None:
+            directions = ray_directions(telem.v, self.sc.motion.sensor)
+            self.push = repulsion(ranges, directions, self.sc.motion)
+        cmd = ex.command(self.sc, t, t + self.period, telem, self.push, self.offsets, relay,
+                         rows=slice(self.i, self.i + 1) if relay is not None or
+                         self.setup.kind == "tracks" else slice(None))
+        out = [self._setpoint(cmd.accel, round((t + self.period) * 1e3), cmd)]
+        self.last_setpoint = out[0][1]
+        r_held = np.array([r])
+        if k % self.rec_ticks == 0:
+            self._record(t, r_held)
+        for store in (self.telemetry, self.scans, self.signal):
+            for old in [key for key in store if key < k]:
+                del store[old]
+        if k >= self.ticks_total:
+            self.state = "done"
+            return out
+        K.chaos_steps(self.prm, self.x, self.m, self.n, r_held, self.k_ex)
+        self.tick = k + 1
+        out.append(self._tx(self.tick))
+        return out
+
+    def _record(self, t: float, r: np.ndarray) -> None:
+        from .estimator import sigma as sigma_of
+
+        sigma = float(sigma_of(self.m, self.n, self.sc.estimator)[0])
+        h = float(self.x[0, 0])
+        rho = 0.0 if r[0] == 0.0 else h / float(r[0])
+        s = self.samples
+        s.t.append(t)
+        s.x.append(self.x[0].copy())
+        s.sigma.append(sigma)
+        s.rho.append(rho)
+        events = self.detector.push(float(np.rint(t * 1e9) / 1e9), sigma, rho)
+        s.events.extend(events)
+        if self.part is not None:
+            self.part.add(t, self.x[0].copy(), sigma, rho)
+            if events:
+                self.part.events([e.as_dict() for e in events])
+
+    def _tick_of_ms(self, ms: float) -> int:
+        return int(round(ms / (self.period * 1e3)))
+
+    def _tick_of_us(self, us: float) -> int:
+        return int(round(us / (self.period * 1e6)))
+
+    # ------------------------------------------------------------------ tlog
+
+    def _log(self, data: bytes) -> None:
+        if self.tlog is not None:
+            self.tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + data)
+
+    def _logged(self, out):
+        for link, data, _ in out:
+            if link == "vehicle":
+                self._log(data)
+        return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``chaoslink agent``: one agent process."""
+    from .recording import AgentPart
+    from .transport import open_transport, serve
+    from .vehicle import ADAPTERS
+
+    parser = argparse.ArgumentParser(prog="chaoslink agent",
+                                     description="the agent of one vehicle")
+    parser.add_argument("--vehicle", required=True, help="udpout:HOST:PORT, tcp:..., /dev/tty...")
+    parser.add_argument("--medium", required=True, help="the channel emulator's address")
+    parser.add_argument("--scenario", required=True)
+    parser.add_argument("--id", type=int, required=True, help="agent index (sysid = id + 1)")
+    parser.add_argument("--overrides", default="{}")
+    parser.add_argument("--realtime", action="store_true")
+    parser.add_argument("--time-scale", type=float, default=1.0)
+    parser.add_argument("--autopilot", choices=sorted(ADAPTERS),
+                        help="override the adapter chosen from HEARTBEAT")
+    parser.add_argument("--record")
+    parser.add_argument("--recording-id", default="")
+    parser.add_argument("--tlog")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format=f"agent {args.id} %(levelname)s %(message)s")
+    scenario = load_scenario(args.scenario, json.loads(args.overrides))
+    tlog = open(args.tlog, "ab", buffering=0) if args.tlog else None
+    part = AgentPart(args.record, args.recording_id, args.id) if args.record else None
+    agent = Agent(scenario, args.id, lockstep=not args.realtime, time_scale=args.time_scale,
+                  adapter=ADAPTERS[args.autopilot] if args.autopilot else None, tlog=tlog,
+                  part=part)
+    transports = {"vehicle": open_transport(args.vehicle), "medium": open_transport(args.medium)}
+    import signal
+
+    stopping = []
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
+    signal.signal(signal.SIGINT, lambda *_: stopping.append(True))
+    try:
+        serve(agent, transports, stop=lambda: bool(stopping))
+    finally:
+        if part is not None:
+            part.close()
+        if tlog is not None:
+            tlog.close()
+    return 0 if agent.done() else 3
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,386 @@
+"""The channel emulator: every agent's H(x) in, each agent's aggregate r_i out.
+
+Theory of operation
+-------------------
+The medium is what the radio does. Each exchange period every agent transmits
+H(x_i) (and σ_i) in a CL_TX message; the medium knows where the vehicles are from their
+own telemetry (GLOBAL_POSITION_INT, put into the site's local frame), computes the
+gains with the simulator's channel code (path loss, line of sight, shadowing) and
+sends agent i only r_i = Σ_j A_ij H(x_j) — never who sent what. Where the scenario
+asks for it, it relays the broadcast σ_j and the bearings φ_ij (a bearing sensor).
+
+**Lockstep** (default): the medium is the swarm's clock. Period k is computed when
+every agent's CL_TX and every vehicle's position stamped t_k have arrived; lost
+datagrams are asked for again (MAV_CMD_REQUEST_MESSAGE to a vehicle; an agent repeats
+CL_TX until its CL_RX arrives), so a run is deterministic and as fast as the machine.
+**Real time** (``--realtime``): a timer fires every period / time_scale; whatever
+arrived last is used (zero-order hold), late or lost messages are not waited for.
+
+**Faults** are seeded per link and period, so a faulty lockstep run is repeatable: an
+uplink loss holds that agent's last H, a downlink loss holds the agent's last r, a
+latency of d periods uses the H of d periods ago; duplicates are counted and
+discarded. Counts per link go to the recording (``channel/stats``) and the summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from chaoslink import exchange as ex
+from chaoslink.protocol import TX, Endpoint, chaos_rx, finite_values, is_chaos
+from chaoslink.runs import load_scenario
+from chaoslink.simulate import prepare
+from chaoslink.wire import from_global
+
+log = logging.getLogger("sitl.medium")
+MEDIUM_SYSID = 250
+RETRY = 0.2  # s before a missing vehicle position is requested again
+LINGER = 1.0  # s the medium stays after the last period, answering repeated CL_TX
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Seeded impairments of the agent ↔ medium links."""
+
+    loss: float = 0.0          # probability that a datagram is lost (each direction)
+    latency: float = 0.0       # mean delay of an uplink datagram, simulation time units
+    jitter: float = 0.0        # std of that delay
+    duplicate: float = 0.0     # probability that a datagram arrives twice
+    seed: int = 0
+
+    def any(self) -> bool:
+        return bool(self.loss or self.latency or self.jitter or self.duplicate)
+
+
+@dataclass
+class LinkStats:
+    uplink_received: int = 0
+    uplink_lost: int = 0
+    uplink_delayed: int = 0
+    uplink_duplicates: int = 0
+    downlink_sent: int = 0
+    downlink_lost: int = 0
+    bad_values: int = 0
+
+    def as_dict(self) -> dict:
+        return dict(vars(self))
+
+
+@dataclass
+class Medium:
+    """The sans-I/O channel emulator (see the module docstring)."""
+
+    scenario: object
+    lockstep: bool = True
+    time_scale: float = 1.0
+    faults: Faults = field(default_factory=Faults)
+    recorder: object | None = None
+
+    def __post_init__(self) -> None:
+        sc = self.scenario
+        self.setup = prepare(sc)
+        self.count = sc.n_agents
+        self.k_ex = max(1, self.setup.exchange_every or 1)
+        self.period = self.k_ex * sc.dt
+        self.ticks_total = self.setup.n_steps // self.k_ex
+        self.rec_ticks = max(1, self.setup.record_every // self.k_ex)
+        self.tick = 0
+        self.agents_endpoint = Endpoint(MEDIUM_SYSID, 1)
+        self.vehicle_endpoints = [Endpoint(MEDIUM_SYSID, 1) for _ in range(self.count)]
+        self.agent_peer: dict[int, object] = {}
+        self.h: dict[tuple[int, int], tuple[float, float]] = {}
+        self.positions: dict[tuple[int, int], np.ndarray] = {}
+        self.latest_position: dict[int, np.ndarray] = {}
+        self.latest_h: dict[int, tuple[int, float, float]] = {}
+        self.held_r = np.zeros(self.count)
+        self.held_h = np.zeros(self.count)
+        self.stats = [LinkStats() for _ in range(self.count)]
+        self.seen: set[tuple[int, int]] = set()
+        self.next_hello = 0.0
+        self.waiting_since: float | None = None
+        self.started_wall: float | None = None
+        self.finished = False
+        self.finished_at: float | None = None
+        self.now = 0.0  # the service clock, as last passed in
+        self.replies: dict[int, dict[int, bytes]] = {}
+
+    # ------------------------------------------------------------------ service API
+
+    def deadline(self) -> float:
+        if self.finished:
+            return (self.finished_at or 0.0) + LINGER
+        if not self.lockstep and self.started_wall is not None:
+            return min(self.next_hello, self.started_wall + self.tick * self.period / self.time_scale)
+        return self.next_hello
+
+    def done(self) -> bool:
+        """Finished, and past the linger in which lost last replies are still answered."""
+        return self.finished and self.now > self.finished_at + LINGER
+
+    def on_datagram(self, link: str, data: bytes, peer, now: float):
+        self.now = now
+        out = []
+        if link == "agents":
+            for message in self.agents_endpoint.receive(data):
+                out.extend(self._from_agent(message, peer))
+        else:
+            index = int(link.split("-")[1])
+            for message in self.vehicle_endpoints[index].receive(data):
+                self._from_vehicle(index, message)
+        if self.lockstep:
+            out.extend(self._lockstep(now))
+        return out
+
+    def on_timer(self, now: float):
+        self.now = now
+        out = []
+        if now >= self.next_hello:
+            self.next_hello = now + 1.0
+            out.extend(self._hello())
+        if self.lockstep:
+            if self.waiting_since is not None and now - self.waiting_since > RETRY:
+                self.waiting_since = now
+                out.extend(self._request_missing())
+        else:
+            out.extend(self._realtime(now))
+        return out
+
+    # ------------------------------------------------------------------ in
+
+    def _from_agent(self, message, peer):
+        if not is_chaos(message, TX):
+            return []
+        agent = int(message.array_id)
+        if not 0 <= agent < self.count:
+            self.agents_endpoint.drops["unknown_agent"] += 1
+            return []
+        if not finite_values(message, 2):
+            self.stats[agent].bad_values += 1
+            return []
+        self.agent_peer[agent] = peer
+        tick = int(round(message.time_usec / (self.period * 1e6)))
+        key = (agent, tick)
+        if key in self.seen:
+            self.stats[agent].uplink_duplicates += 1
+            if self.lockstep and tick < self.tick and tick in self.sent_for(agent):
+                return [("agents", self.sent_for(agent)[tick], peer)]  # our reply was lost
+            return []
+        self.seen.add(key)
+        self.stats[agent].uplink_received += 1
+        self.h[key] = (float(message.data[0]), float(message.data[1]))
+        self.latest_h[agent] = (tick, float(message.data[0]), float(message.data[1]))
+        return []
+
+    def sent_for(self, agent: int) -> dict:
+        """The CL_RX datagrams sent to ``agent`` for recent periods (for resending)."""
+        return self.replies.setdefault(agent, {})
+
+    def _from_vehicle(self, index: int, message) -> None:
+        if message.get_type() != "GLOBAL_POSITION_INT":
+            return
+        p = from_global(np.array([message.lat]), np.array([message.lon]),
+                        np.array([message.alt]), ex.site_of(self.scenario))[0]
+        if not np.all(np.isfinite(p)):
+            return
+        tick = int(round(message.time_boot_ms / (self.period * 1e3)))
+        self.positions[(index, tick)] = p
+        self.latest_position[index] = p
+
+    # ------------------------------------------------------------------ the clock
+
+    def _lockstep(self, now: float):
+        out = []
+        while not self.finished:
+            ready = all((i, self.tick) in self.h and (i, self.tick) in self.positions
+                        and i in self.agent_peer for i in range(self.count))
+            if not ready:
+                if self.waiting_since is None:
+                    self.waiting_since = now
+                break
+            self.waiting_since = None
+            p = np.array([self.positions[(i, self.tick)] for i in range(self.count)])
+            h = np.array([self.h[(i, self.tick)][0] for i in range(self.count)])
+            sigma = np.array([self.h[(i, self.tick)][1] for i in range(self.count)])
+            out.extend(self._exchange(self.tick, p, h, sigma))
+            for i in range(self.count):
+                self.h.pop((i, self.tick - 64), None)
+                self.positions.pop((i, self.tick - 1), None)
+            self.tick += 1
+            if self.tick > self.ticks_total:
+                self.finished, self.finished_at = True, self.now
+        return out
+
+    def _realtime(self, now: float):
+        if self.started_wall is None:
+            if len(self.latest_h) == self.count and len(self.latest_position) == self.count:
+                self.started_wall = now
+            return []
+        out = []
+        while not self.finished and now >= self.started_wall + self.tick * self.period / self.time_scale:
+            p = np.array([self.latest_position[i] for i in range(self.count)])
+            h = np.array([self.latest_h[i][1] for i in range(self.count)])
+            sigma = np.array([self.latest_h[i][2] for i in range(self.count)])
+            out.extend(self._exchange(self.tick, p, h, sigma))
+            self.tick += 1
+            if self.tick > self.ticks_total:
+                self.finished, self.finished_at = True, self.now
+        return out
+
+    def _exchange(self, tick: int, p: np.ndarray, h: np.ndarray, sigma: np.ndarray):
+        """One period: r for every agent (with faults), sent; the period recorded."""
+        sc = self.scenario
+        t = tick * self.period
+        beta = (self.setup.noise[(tick * self.k_ex) // self.setup.noise_every]
+                if self.setup.noise is not None else None)
+        h_used = self._uplink(tick, h) if self.faults.any() else h
+        if self.setup.moving:
+            r, a = ex.medium_signal(p, h_used, sc, beta)
+        else:
+            base = self.setup.base_gains
+            a = base if beta is None else base * np.maximum(1.0 + beta, 0.0)
+            r = ex.f32(a @ h_used)
+        relay = ex.medium_relay(p, sigma) if (self.setup.kind == "formation"
+                                             or sc.identification is not None) else None
+        out = []
+        for i in range(self.count):
+            value = r[i]
+            if self.faults.any() and self._draw(tick, i, -1) < self.faults.loss:
+                self.stats[i].downlink_lost += 1
+                value = self.held_r[i]
+            self.held_r[i] = value
+            message = chaos_rx(i, t, value, None if relay is None else relay.sigma,
+                               None if relay is None else relay.bearings[i])
+            data = self.agents_endpoint.encode(message)
+            self.sent_for(i)[tick] = data
+            self.sent_for(i).pop(tick - 64, None)
+            self.stats[i].downlink_sent += 1
+            out.append(("agents", data, self.agent_peer.get(i)))
+            if self.faults.any() and self._draw(tick, i, -2) < self.faults.duplicate:
+                out.append(("agents", data, self.agent_peer.get(i)))
+        if self.recorder is not None and tick % self.rec_ticks == 0:
+            self.recorder.add(t, p.copy(), a.copy(), [s.as_dict() for s in self.stats])
+        return out
+
+    def _uplink(self, tick: int, h: np.ndarray) -> np.ndarray:
+        """H as the medium got it this period: held on loss, older on latency."""
+        used = np.empty(self.count)
+        for j in range(self.count):
+            delay = 0
+            if self.faults.latency or self.faults.jitter:
+                rng = np.random.default_rng([self.faults.seed, j, tick, 7])
+                seconds = max(0.0, rng.normal(self.faults.latency, self.faults.jitter))
+                delay = int(math.floor(seconds / self.period))
+            if delay:
+                self.stats[j].uplink_delayed += 1
+            past = self.h.get((j, tick - delay))
+            if self._draw(tick, j, -3) < self.faults.loss or past is None:
+                self.stats[j].uplink_lost += 1
+                used[j] = self.held_h[j]
+            else:
+                used[j] = past[0]
+            self.held_h[j] = used[j]
+        return used
+
+    def _draw(self, tick: int, link: int, salt: int) -> float:
+        return float(np.random.default_rng([self.faults.seed, link + 1000, tick, -salt]).random())
+
+    # ------------------------------------------------------------------ vehicle links
+
+    def _hello(self):
+        """Be a ground station to each vehicle: heartbeat and ask for positions."""
+        out = []
+        for i, endpoint in enumerate(self.vehicle_endpoints):
+            beat = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS,
+                                                     mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+            out.append((f"vehicle-{i}", endpoint.encode(beat), None))
+            if i not in self.latest_position:
+                ask = mavlink.MAVLink_command_long_message(
+                    i + 1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, self.period * 1e6, 0, 0, 0, 0, 0)
+                out.append((f"vehicle-{i}", endpoint.encode(ask), None))
+        return out
+
+    def _request_missing(self):
+        out = []
+        for i in range(self.count):
+            if (i, self.tick) not in self.positions:
+                ask = mavlink.MAVLink_command_long_message(
+                    i + 1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0, 0, 0, 0, 0, 0)
+                out.append((f"vehicle-{i}", self.vehicle_endpoints[i].encode(ask), None))
+        return out
+
+    def summary(self) -> dict:
+        drops = dict(self.agents_endpoint.drops)
+        for endpoint in self.vehicle_endpoints:
+            for reason, count in endpoint.drops.items():
+                drops[reason] = drops.get(reason, 0) + count
+        return {"links": [s.as_dict() for s in self.stats], "drops": drops,
+                "ticks": self.tick, "faults": vars(self.faults)}
+
+
+# --------------------------------------------------------------------------- the process
+
+
+def main(argv: list[str] | None = None) -> int:
+    from chaoslink.recording import ChannelPart
+    from chaoslink.transport import UdpTransport, parse, serve
+    from sitl.plant import port_of
+
+    parser = argparse.ArgumentParser(description="chaoslink channel emulator")
+    parser.add_argument("--scenario", required=True)
+    parser.add_argument("--overrides", default="{}")
+    parser.add_argument("--listen", default="udpin:127.0.0.1:14600",
+                        help="where agents send CL_TX")
+    parser.add_argument("--vehicle", action="append", default=[],
+                        help="connection string of vehicle i (repeat); default: the SITL "
+                             "plant's ports")
+    parser.add_argument("--base-port", type=int, default=14560)
+    parser.add_argument("--realtime", action="store_true")
+    parser.add_argument("--time-scale", type=float, default=1.0)
+    parser.add_argument("--loss", type=float, default=0.0)
+    parser.add_argument("--latency", type=float, default=0.0)
+    parser.add_argument("--jitter", type=float, default=0.0)
+    parser.add_argument("--duplicate", type=float, default=0.0)
+    parser.add_argument("--record")
+    parser.add_argument("--recording-id", default="")
+    parser.add_argument("--stats", help="write link statistics here (JSON) at the end")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="medium %(levelname)s %(message)s")
+    scenario = load_scenario(args.scenario, json.loads(args.overrides))
+    faults = Faults(args.loss, args.latency, args.jitter, args.duplicate, scenario.seed)
+    recorder = ChannelPart(args.record, args.recording_id) if args.record else None
+    medium = Medium(scenario, lockstep=not args.realtime, time_scale=args.time_scale,
+                    faults=faults, recorder=recorder)
+    vehicles = args.vehicle or [f"udpout:127.0.0.1:{port_of(args.base_port, i)}"
+                                for i in range(scenario.n_agents)]
+    transports = {"agents": UdpTransport(parse(args.listen))}
+    transports.update({f"vehicle-{i}": UdpTransport(parse(v)) for i, v in enumerate(vehicles)})
+    import signal
+
+    stopping = []
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
+    signal.signal(signal.SIGINT, lambda *_: stopping.append(True))
+    started = time.monotonic()
+    try:
+        serve(medium, transports, stop=lambda: bool(stopping))
+    finally:
+        if recorder is not None:
+            recorder.close()
+        if args.stats:
+            with open(args.stats, "w", encoding="utf-8") as handle:
+                json.dump({**medium.summary(), "wall_time": time.monotonic() - started}, handle,
+                          indent=2)
+    return 0 if medium.finished else 3
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

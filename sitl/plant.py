@@ -1,0 +1,493 @@
+"""The SITL plant: N double-integrator vehicles, each a MAVLink vehicle endpoint.
+
+Theory of operation
+-------------------
+One process hosts every simulated vehicle of a swarm as arrays (the same plant step
+the in-process sampled mode uses, :mod:`chaoslink.exchange`). Vehicle i listens on its
+own UDP port (``base + 10 i``, system id i + 1, component 1) and talks to every peer
+that sends to it — its agent, the channel emulator, a ground station. Towards them it
+behaves like an autopilot:
+
+* HEARTBEAT at 1 Hz with the personality's autopilot id and custom-mode encoding
+  (``px4``: OFFBOARD is main mode 6, hold AUTO_LOITER; ``ardupilot``: GUIDED 4, LOITER 5);
+  SYS_STATUS, EXTENDED_SYS_STATE and HOME_POSITION on the wall clock;
+* LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ATTITUDE and OBSTACLE_DISTANCE (the range
+  finder, 72 sectors) on the simulation clock, each at an interval a peer can set with
+  MAV_CMD_SET_MESSAGE_INTERVAL, or once with MAV_CMD_REQUEST_MESSAGE;
+* COMMAND_LONG arm/disarm, DO_SET_MODE, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, answered
+  with COMMAND_ACK; PX4's OFFBOARD is refused until setpoints have streamed for 1 s;
+* SET_POSITION_TARGET_LOCAL_NED (acceleration, velocity, or position with velocity)
+  followed only while armed in GUIDED/OFFBOARD; without a new setpoint for the
+  personality's timeout (ArduPilot GUID_TIMEOUT 3 s, PX4 offboard loss 0.5 s of
+  simulation time) the vehicle holds (brakes to a stop; PX4 also leaves OFFBOARD).
+
+**Clocks.** In lockstep (the default) simulation time advances one exchange period
+when every vehicle has received its command for that period: the setpoint whose
+``time_boot_ms`` is the period's end t_{k+1} (so the hold setpoints an agent streams
+before OFFBOARD, stamped 0, never count; an older stamp than the one held is dropped as
+stale). The channel emulator paces the agents, the agents pace the plant, so a run is
+deterministic. Before the clock starts, position telemetry streams at 4 Hz of wall
+time with time stamp 0, as an autopilot's does while it waits on the ground. With ``--realtime`` the physics follows the wall clock times
+``time_scale`` and holds the last setpoint (zero-order hold).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from chaoslink import exchange as ex
+from chaoslink.protocol import Endpoint
+from chaoslink.runs import load_scenario
+from chaoslink.simulate import prepare
+from chaoslink.vehicle import (
+    ADAPTERS,
+    ARMED,
+    CUSTOM,
+    IGNORE_ACCEL,
+    IGNORE_POSITION,
+    IGNORE_VELOCITY,
+    Adapter,
+)
+from chaoslink.wire import SECTORS, ranges_to_cm, sector_of_ray, to_global
+
+log = logging.getLogger("sitl.plant")
+TAU_V = 0.5  # s, the velocity loop of velocity setpoints and of braking to a hold
+IDLE_STREAM = 0.25  # s of wall time between position reports before the clock starts
+WALL_STREAMS = {mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+                mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+                mavlink.MAVLINK_MSG_ID_HOME_POSITION: 5.0}
+SIM_STREAMS = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.1,
+               mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
+               mavlink.MAVLINK_MSG_ID_ATTITUDE: 0.1,
+               mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: 0.1}
+
+
+def port_of(base: int, index: int) -> int:
+    """Vehicle ``index``'s UDP port: ArduPilot's multi-vehicle stride of 10."""
+    return base + 10 * index
+
+
+@dataclass
+class Vehicle:
+    """The autopilot state of one vehicle (its physics lives in the plant's arrays)."""
+
+    index: int
+    endpoint: Endpoint
+    adapter: Adapter
+    armed: bool = False
+    mode: int = 0
+    setpoint: tuple | None = None   # (type_mask, position (2,), velocity (2,), accel (2,))
+    setpoint_sim: float = -math.inf
+    setpoint_tick: int | None = None
+    stream_since: float | None = None
+    stream_count: int = 0
+    last_stream: float = -math.inf
+    intervals: dict = field(default_factory=dict)
+    next_due: dict = field(default_factory=dict)
+    next_wall: dict = field(default_factory=dict)
+    once: set = field(default_factory=set)
+    holding: bool = False
+
+    @property
+    def following(self) -> bool:
+        return self.armed and self.mode == self.adapter.follow_mode
+
+
+class Plant:
+    """The sans-I/O plant: see the module docstring."""
+
+    def __init__(self, scenario, *, personality: str = "px4", lockstep: bool = True,
+                 time_scale: float = 1.0, clock_start: float = 0.0,
+                 recorder=None) -> None:
+        self.sc = scenario
+        self.setup = prepare(scenario)
+        self.site = ex.site_of(scenario)
+        self.kind = self.setup.kind
+        self.lockstep = lockstep
+        self.time_scale = time_scale
+        init = self.setup.initial
+        self.p, self.v = init.p.copy(), init.v.copy()
+        self.home = self.p.copy()
+        self.k_ex = max(1, self.setup.exchange_every or scenario.exchange_steps or 1)
+        self.period = self.k_ex * scenario.dt
+        self.tick = 0
+        self.started = False
+        self.wall_start: float | None = None
+        self.sim = 0.0
+        self.done_flag = False
+        self.recorder = recorder
+        self.last_recorded = -math.inf
+        self.next_idle = clock_start
+        adapter = ADAPTERS[personality]
+        self.vehicles = [Vehicle(i, Endpoint(i + 1, 1), adapter)
+                         for i in range(scenario.n_agents)]
+        for vehicle in self.vehicles:
+            vehicle.mode = 0
+        self.next_heartbeat = clock_start
+        self.form = self._formation_array()
+        self.ticks_total = self.setup.n_steps // self.k_ex
+
+    # ------------------------------------------------------------------ service API
+
+    def link(self, index: int) -> str:
+        return f"vehicle-{index}"
+
+    def deadline(self) -> float:
+        if not self.started:
+            return min(self.next_heartbeat, self.next_idle)
+        if self.lockstep:
+            return self.next_heartbeat
+        return min(self.next_heartbeat, self._next_physics_wall())
+
+    def done(self) -> bool:
+        return self.done_flag
+
+    def on_datagram(self, link: str, data: bytes, peer, now: float):
+        index = int(link.split("-")[1])
+        vehicle = self.vehicles[index]
+        out = []
+        for message in vehicle.endpoint.receive(data):
+            out.extend(self._handle(vehicle, message, peer, now))
+        if self.lockstep and self.started:
+            out.extend(self._advance_lockstep(now))
+        elif not self.started:
+            out.extend(self._maybe_start(now))
+        out.extend(self._requested())
+        return out
+
+    def _requested(self):
+        """Messages asked for with MAV_CMD_REQUEST_MESSAGE, sent right away."""
+        out = []
+        for vehicle in self.vehicles:
+            for msg_id in sorted(vehicle.once):
+                if msg_id == mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE and self.kind != "leader":
+                    continue
+                out.append(self._send(vehicle, self._message(vehicle, msg_id)))
+            vehicle.once.clear()
+        return out
+
+    def on_timer(self, now: float):
+        out = []
+        if now >= self.next_heartbeat:
+            self.next_heartbeat = now + 1.0
+            for vehicle in self.vehicles:
+                out.append(self._send(vehicle, self._heartbeat(vehicle)))
+        for vehicle in self.vehicles:
+            for msg_id, interval in WALL_STREAMS.items():
+                if now >= vehicle.next_wall.get(msg_id, 0.0):
+                    vehicle.next_wall[msg_id] = now + interval
+                    out.append(self._send(vehicle, self._message(vehicle, msg_id)))
+        if self.started and not self.lockstep:
+            out.extend(self._advance_realtime(now))
+        elif not self.started and now >= self.next_idle:
+            self.next_idle = now + IDLE_STREAM
+            for vehicle in self.vehicles:
+                for msg_id, interval in SIM_STREAMS.items():
+                    if vehicle.intervals.get(msg_id, interval) is not None and (
+                            msg_id != mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE
+                            or self.kind == "leader"):
+                        out.append(self._send(vehicle, self._message(vehicle, msg_id)))
+        return out
+
+    # ------------------------------------------------------------------ messages in
+
+    def _handle(self, vehicle: Vehicle, message, peer, now: float):
+        kind = message.get_type()
+        if kind == "COMMAND_LONG" and message.target_system in (0, vehicle.index + 1):
+            return [self._send(vehicle, self._command(vehicle, message, now), peer)]
+        if kind == "SET_POSITION_TARGET_LOCAL_NED" and \
+                message.target_system in (0, vehicle.index + 1):
+            self._setpoint(vehicle, message, now)
+        return []
+
+    def _command(self, vehicle: Vehicle, cmd, now: float):
+        result = mavlink.MAV_RESULT_ACCEPTED
+        c = cmd.command
+        if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            vehicle.armed = cmd.param1 >= 0.5
+            if not vehicle.armed:
+                vehicle.setpoint = None
+        elif c == mavlink.MAV_CMD_DO_SET_MODE:
+            mode = vehicle.adapter.mode_from_command(cmd.param1, cmd.param2, cmd.param3)
+            if mode is None:
+                result = mavlink.MAV_RESULT_DENIED
+            elif mode == vehicle.adapter.follow_mode and vehicle.adapter.prestream > 0 and \
+                    not self._prestreamed(vehicle, now):
+                result = mavlink.MAV_RESULT_DENIED  # PX4: no offboard without a setpoint stream
+            else:
+                vehicle.mode, vehicle.holding = mode, False
+        elif c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id, interval = int(cmd.param1), cmd.param2
+            if interval < 0:
+                vehicle.intervals[msg_id] = None
+            elif interval == 0:
+                vehicle.intervals.pop(msg_id, None)
+            else:
+                vehicle.intervals[msg_id] = interval / 1e6
+            vehicle.next_due.pop(msg_id, None)
+        elif c == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            vehicle.once.add(int(cmd.param1))
+        else:
+            result = mavlink.MAV_RESULT_UNSUPPORTED
+        return mavlink.MAVLink_command_ack_message(c, result, 0, 0, cmd.get_srcSystem(),
+                                                   cmd.get_srcComponent())
+
+    def _prestreamed(self, vehicle: Vehicle, now: float) -> bool:
+        if vehicle.stream_since is None:
+            return False
+        span = now - vehicle.stream_since
+        return span >= vehicle.adapter.prestream and vehicle.stream_count >= 2 * span
+
+    def _setpoint(self, vehicle: Vehicle, sp, now: float) -> None:
+        if now - vehicle.last_stream > 0.5:  # a gap ends a stream (PX4 needs > 2 Hz)
+            vehicle.stream_since, vehicle.stream_count = now, 0
+        vehicle.last_stream = now
+        vehicle.stream_count += 1
+        if not vehicle.following:
+            return
+        mask = sp.type_mask
+        position = None if mask & IGNORE_POSITION == IGNORE_POSITION else \
+            np.array([sp.y, sp.x], dtype=float)   # NED north = z, east = y
+        velocity = None if mask & IGNORE_VELOCITY == IGNORE_VELOCITY else \
+            np.array([sp.vy, sp.vx], dtype=float)
+        accel = None if mask & IGNORE_ACCEL == IGNORE_ACCEL else \
+            np.array([sp.afy, sp.afx], dtype=float)
+        tick = round(sp.time_boot_ms / (self.period * 1e3)) - 1
+        if self.lockstep and vehicle.setpoint_tick is not None and tick < vehicle.setpoint_tick:
+            vehicle.endpoint.drops["stale_setpoint"] += 1
+            return  # an older command overtaken by the current one
+        vehicle.setpoint = (mask, position, velocity, accel)
+        vehicle.setpoint_sim = self.sim
+        vehicle.holding = False
+        vehicle.setpoint_tick = tick
+
+    # ------------------------------------------------------------------ the clock
+
+    def _maybe_start(self, now: float):
+        if self.started or not all(v.following for v in self.vehicles):
+            return []
+        self.started, self.wall_start = True, now
+        log.info("all %d vehicles follow setpoints: simulation clock starts", len(self.vehicles))
+        self._record(0.0)
+        out = self._streams(now)
+        if self.lockstep:
+            out.extend(self._advance_lockstep(now))
+        return out
+
+    def _advance_lockstep(self, now: float):
+        out = []
+        while self.tick < self.ticks_total and all(
+                v.setpoint_tick == self.tick for v in self.vehicles):
+            self._step(self.tick * self.period, self.k_ex)
+            self.tick += 1
+            self.sim = self.tick * self.period
+            self._record(self.sim)
+            out.extend(self._streams(now))
+        return out
+
+    def _next_physics_wall(self) -> float:
+        return self.wall_start + (self.sim + self.sc.dt) / self.time_scale
+
+    def _advance_realtime(self, now: float):
+        out = []
+        target = (now - self.wall_start) * self.time_scale
+        while self.sim + self.sc.dt <= target + 1e-12:
+            self._step(self.sim, 1)
+            self.sim += self.sc.dt
+            step = int(round(self.sim / self.sc.dt))
+            if step % self.k_ex == 0:
+                self._record(self.sim)
+            out.extend(self._streams(now))
+        return out
+
+    def _step(self, t0: float, steps: int) -> None:
+        """Fly every vehicle ``steps`` of dt on its current setpoint (or hold)."""
+        accel = np.zeros_like(self.p)
+        for vehicle in self.vehicles:
+            i = vehicle.index
+            sp = vehicle.setpoint
+            timed_out = self.sim - vehicle.setpoint_sim > vehicle.adapter.setpoint_timeout
+            if sp is None or not vehicle.following or timed_out:
+                if timed_out and vehicle.following and not vehicle.holding:
+                    vehicle.holding = True
+                    log.warning("vehicle %d: no setpoint for %.1f s: holding", i + 1,
+                                vehicle.adapter.setpoint_timeout)
+                    if vehicle.adapter.name == "px4":
+                        vehicle.mode = vehicle.adapter.hold_mode
+                accel[i] = -self.v[i] / TAU_V if self.kind != "static" else 0.0
+                continue
+            mask, position, velocity, acc = sp
+            if position is not None:
+                self.p[i] = position
+                self.v[i] = velocity if velocity is not None else 0.0
+                continue
+            if acc is not None:
+                accel[i] = acc
+            elif velocity is not None:
+                accel[i] = (velocity - self.v[i]) / TAU_V
+        if self.kind == "static":
+            return
+        from chaoslink import kernel as K
+
+        moving = np.array([not (v.setpoint is not None and v.setpoint[1] is not None
+                                and v.following) for v in self.vehicles])
+        if moving.any():
+            p, v = self.p[moving].copy(), self.v[moving].copy()
+            kind = K.FORMATION if self.kind == "formation" else K.LEADER
+            K.plant_steps(self.sc.dt, kind, p, v, np.ascontiguousarray(accel[moving]), t0,
+                          steps, self.form[moving] if self.kind == "formation" else self.form)
+            self.p[moving], self.v[moving] = p, v
+
+    def _formation_array(self) -> np.ndarray:
+        from chaoslink import kernel as K
+
+        return K._formation_array(self.sc) if self.kind == "formation" else np.zeros((1, 6))
+
+    # ------------------------------------------------------------------ messages out
+
+    def _streams(self, now: float):
+        out = []
+        for vehicle in self.vehicles:
+            for msg_id, default in SIM_STREAMS.items():
+                interval = vehicle.intervals.get(msg_id, default)
+                if msg_id == mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE and self.kind != "leader":
+                    continue
+                due = vehicle.next_due.get(msg_id, 0.0)
+                requested = msg_id in vehicle.once
+                if interval is not None and self.sim + 1e-9 >= due or requested:
+                    if interval is not None:
+                        vehicle.next_due[msg_id] = self.sim + interval
+                    vehicle.once.discard(msg_id)
+                    out.append(self._send(vehicle, self._message(vehicle, msg_id)))
+            for msg_id in list(vehicle.once):
+                vehicle.once.discard(msg_id)
+                out.append(self._send(vehicle, self._message(vehicle, msg_id)))
+        return out
+
+    def _send(self, vehicle: Vehicle, message, peer=None):
+        return (self.link(vehicle.index), vehicle.endpoint.encode(message), peer)
+
+    def _heartbeat(self, vehicle: Vehicle):
+        base = CUSTOM | (ARMED if vehicle.armed else 0)
+        if vehicle.following:
+            base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        state = mavlink.MAV_STATE_ACTIVE if vehicle.armed else mavlink.MAV_STATE_STANDBY
+        return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR,
+                                                 vehicle.adapter.autopilot, base, vehicle.mode,
+                                                 state, 3)
+
+    def _message(self, vehicle: Vehicle, msg_id: int):
+        i = vehicle.index
+        t_ms = int(round(self.sim * 1e3))
+        p, v = self.p[i], self.v[i]
+        if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return mavlink.MAVLink_local_position_ned_message(
+                t_ms, float(p[1]), float(p[0]), -float(self.site.altitude),
+                float(v[1]), float(v[0]), 0.0)
+        if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            lat, lon, alt = to_global(p[None, :], self.site)
+            heading = int(round(math.degrees(math.atan2(v[0], v[1])) % 360 * 100)) \
+                if np.hypot(*v) > 1e-3 else 65535
+            return mavlink.MAVLink_global_position_int_message(
+                t_ms, int(lat[0]), int(lon[0]), int(alt[0]), int(round(self.site.altitude * 1e3)),
+                _cm(v[1]), _cm(v[0]), 0, heading)
+        if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+            yaw = math.atan2(v[0], v[1]) if np.hypot(*v) > 1e-3 else 0.0
+            return mavlink.MAVLink_attitude_message(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
+        if msg_id == mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE:
+            return self._obstacle_distance(i, t_ms)
+        if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+            sensors = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                       | mavlink.MAV_SYS_STATUS_SENSOR_GPS)
+            return mavlink.MAVLink_sys_status_message(sensors, sensors, sensors, 100, 12600, -1,
+                                                      100, 0, 0, 0, 0, 0, 0)
+        if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            landed = mavlink.MAV_LANDED_STATE_IN_AIR if vehicle.armed else \
+                mavlink.MAV_LANDED_STATE_ON_GROUND
+            return mavlink.MAVLink_extended_sys_state_message(0, landed)
+        if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
+            lat, lon, alt = to_global(self.home[i][None, :], self.site)
+            return mavlink.MAVLink_home_position_message(
+                int(lat[0]), int(lon[0]), int(alt[0]), float(self.home[i][1]),
+                float(self.home[i][0]), -float(self.site.altitude), [1.0, 0.0, 0.0, 0.0],
+                0.0, 0.0, 0.0)
+        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            return self._heartbeat(vehicle)
+        return mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO,
+                                                  f"message {msg_id} not supported".encode())
+
+    def _obstacle_distance(self, i: int, t_ms: int):
+        from chaoslink.motion import scan
+
+        motion = self.sc.motion
+        ranges, _ = scan(self.p[i][None, :], self.v[i][None, :], motion.sensor,
+                         self.sc.obstacles)
+        cm = ranges_to_cm(ranges[0], motion.sensor.max_range)
+        distances = [65535] * SECTORS
+        for k, value in enumerate(cm[:SECTORS]):
+            distances[int(sector_of_ray(k))] = int(value)
+        return mavlink.MAVLink_obstacle_distance_message(
+            t_ms * 1000, mavlink.MAV_DISTANCE_SENSOR_LASER, distances, 5, 1,
+            int(round(motion.sensor.max_range * 100)), 5.0, -87.5, mavlink.MAV_FRAME_GLOBAL)
+
+    def _record(self, t: float) -> None:
+        """Positions at the record times, to this process's part of the recording."""
+        k = t / self.sc.record_interval
+        if self.recorder is not None and abs(k - round(k)) < 1e-6 and t > self.last_recorded:
+            self.last_recorded = t
+            self.recorder.add(t, self.p.copy(), ex.leader_of(self.sc, t))
+
+
+def _cm(value: float) -> int:
+    return int(max(-32767, min(32767, round(value * 100))))
+
+
+# --------------------------------------------------------------------------- the process
+
+
+def main(argv: list[str] | None = None) -> int:
+    from chaoslink.recording import PlantPart
+    from chaoslink.transport import UdpTransport, parse, serve
+
+    parser = argparse.ArgumentParser(description="chaoslink SITL plant")
+    parser.add_argument("--scenario", required=True)
+    parser.add_argument("--overrides", default="{}")
+    parser.add_argument("--host", default="127.0.0.1")
+    parser.add_argument("--base-port", type=int, default=14560)
+    parser.add_argument("--personality", choices=sorted(ADAPTERS), default="px4")
+    parser.add_argument("--realtime", action="store_true")
+    parser.add_argument("--time-scale", type=float, default=1.0)
+    parser.add_argument("--record", help="write positions to this .rrd part")
+    parser.add_argument("--recording-id", default="")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="plant %(levelname)s %(message)s")
+    scenario = load_scenario(args.scenario, json.loads(args.overrides))
+    recorder = PlantPart(args.record, args.recording_id) if args.record else None
+    plant = Plant(scenario, personality=args.personality, lockstep=not args.realtime,
+                  time_scale=args.time_scale, clock_start=time.monotonic(), recorder=recorder)
+    transports = {plant.link(i): UdpTransport(parse(f"udpin:{args.host}:"
+                                                    f"{port_of(args.base_port, i)}"))
+                  for i in range(scenario.n_agents)}
+    import signal
+
+    stopping = []
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
+    signal.signal(signal.SIGINT, lambda *_: stopping.append(True))
+    try:
+        serve(plant, transports, stop=lambda: bool(stopping))
+    finally:
+        if recorder is not None:
+            recorder.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
