@@ -40,6 +40,7 @@ __all__ = [
     "ScenarioError",
     "SimulationError",
     "Trace",
+    "__version__",
     "builtin_names",
     "detect_events",
     "gains",
@@ -52,5 +53,4 @@ __all__ = [
     "summarize",
     "true_sigma",
     "with_overrides",
-    "__version__",
 ]

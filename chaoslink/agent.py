@@ -182,10 +182,11 @@ class Agent:
     def _configure(self):
         out = [self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                              mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self.period * 1e6)]
-        if self.scan_ticks:
-            out.append(self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                                     mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE,
-                                     self.sc.motion.sensor.period * 1e6))
+        scan = self.sc.motion.sensor.period * 1e6 if self.scan_ticks else -1.0
+        out.append(self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                 mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE, scan))
+        for unused in (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_ATTITUDE):
+            out.append(self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, unused, -1.0))
         return out
 
     def _retry(self, now: float):

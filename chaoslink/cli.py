@@ -83,6 +83,45 @@ def _parser() -> argparse.ArgumentParser:
     smap.add_argument("--no-progress", action="store_true")
     smap.set_defaults(handler=_stability_map)
 
+    swarm = sub.add_parser("swarm", help="run a scenario as a SITL swarm: one process per "
+                           "vehicle, MAVLink over UDP through the channel emulator")
+    swarm.add_argument("scenario", help="built-in scenario name or path to a scenario .toml")
+    swarm.add_argument("--seed", type=int)
+    swarm.add_argument("--duration", type=float, help="simulated time units (default: the "
+                       "scenario's)")
+    swarm.add_argument("--exchange-period", type=float,
+                       help="period of the H/r exchange (default 0.05 unless the scenario "
+                            "sets one)")
+    swarm.add_argument("--realtime", action="store_true",
+                       help="follow the wall clock instead of lockstep")
+    swarm.add_argument("--time-scale", type=float, default=1.0,
+                       help="with --realtime: simulation units per wall-clock second")
+    swarm.add_argument("--personality", choices=["px4", "ardupilot"], default="px4",
+                       help="how the SITL vehicles behave as autopilots")
+    swarm.add_argument("--base-port", type=int, default=14560,
+                       help="vehicle i listens on BASE + 10 i (default 14560)")
+    swarm.add_argument("--medium-port", type=int, help="the channel emulator's port "
+                       "(default 14600, or above the vehicles' ports)")
+    swarm.add_argument("--loss", type=float, default=0.0, help="medium: loss probability")
+    swarm.add_argument("--latency", type=float, default=0.0,
+                       help="medium: mean uplink delay (simulation time units)")
+    swarm.add_argument("--jitter", type=float, default=0.0, help="medium: delay std")
+    swarm.add_argument("--duplicate", type=float, default=0.0,
+                       help="medium: duplication probability")
+    swarm.add_argument("--out", type=Path, help="run directory (default runs/<scenario>-"
+                       "<seed>-swarm)")
+    swarm.add_argument("--keep-parts", action="store_true",
+                       help="keep each process's recording part beside the merged recording")
+    swarm.add_argument("--no-progress", action="store_true")
+    swarm.set_defaults(handler=_swarm)
+
+    for name, module, text in (("agent", "chaoslink.agent", "run one vehicle's agent"),
+                               ("medium", "sitl.medium", "run the channel emulator alone"),
+                               ("plant", "sitl.plant", "run the SITL plant alone")):
+        part = sub.add_parser(name, help=text, add_help=False)
+        part.add_argument("rest", nargs=argparse.REMAINDER)
+        part.set_defaults(handler=_part, module=module)
+
     insp = sub.add_parser("inspect", help="read a run back from its recording and summarize it")
     insp.add_argument("run", type=Path, help="run directory or .rrd file")
     insp.add_argument("--plot", type=Path, metavar="FILE.png",
@@ -113,7 +152,7 @@ def _simulate(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from .runs import build_summary, write_run
-    from .scenario import load, with_overrides
+    from .scenario import load, source_text, with_overrides
     from .simulate import simulate
 
     console = Console(stderr=True)
@@ -128,7 +167,7 @@ def _simulate(args: argparse.Namespace) -> int:
         trace = simulate(scenario, backend=args.backend, progress=update)
     integrated = time.perf_counter() - started
     summary = build_summary(trace)
-    files = write_run(out, trace, summary, scenario_text=_source_text(args.scenario),
+    files = write_run(out, trace, summary, scenario_text=source_text(args.scenario),
                       overrides=overrides, wall_time=integrated)
     total = time.perf_counter() - started
     _print_summary(summary)
@@ -139,20 +178,72 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _swarm(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from sitl import swarm as sw
+
+    from .scenario import load
+
+    console = Console(stderr=True)
+    base = load(args.scenario)
+    overrides = {k: v for k, v in (("seed", args.seed), ("duration", args.duration))
+                 if v is not None}
+    overrides = sw.swarm_overrides(base, overrides, args.exchange_period)
+    seed = overrides.get("seed", base.seed)
+    out = args.out or Path("runs") / f"{base.name}-{seed}-swarm"
+    options = sw.Options(realtime=args.realtime, time_scale=args.time_scale,
+                         personality=args.personality, base_port=args.base_port,
+                         medium_port=args.medium_port, loss=args.loss, latency=args.latency,
+                         jitter=args.jitter, duplicate=args.duplicate,
+                         keep_parts=args.keep_parts)
+
+    def announce(plan) -> None:
+        table = Table(title=f"{base.name}: {len(plan.vehicles)} vehicles, channel emulator on "
+                            f"udp {plan.host}:{plan.medium_port}", box=None)
+        for column in ("vehicle", "sysid", "port", "MAVProxy", "MAVSDK"):
+            table.add_column(column, no_wrap=True)
+        for row in plan.table():
+            table.add_row(str(row["vehicle"]), str(row["sysid"]), str(row["port"]),
+                          row["mavproxy"], row["mavsdk"])
+        Console(width=200).print(table)
+        print(f"QGroundControl: Application Settings → Comm Links → UDP, add server "
+              f"{plan.host}:PORT (one link per vehicle)\n")
+
+    label = f"swarm {base.name} ({'real time' if args.realtime else 'lockstep'})"
+    try:
+        with _progress(console, not args.no_progress, label) as update:
+            result = sw.run(args.scenario, overrides, out,
+                            options, announce=announce, progress=update)
+    except sw.SwarmInterrupted as exc:
+        print(f"chaoslink swarm: {exc}", file=sys.stderr)
+        return 128 + exc.signum
+    except sw.SwarmError as exc:
+        print(f"chaoslink swarm: {exc}", file=sys.stderr)
+        return 1
+    _print_summary(result.summary)
+    channel = result.summary["swarm"]
+    lost = sum(link["uplink_lost"] + link["downlink_lost"] for link in channel["links"])
+    print(f"\nrecording  {result.recording}\nsummary    {result.out / 'summary.json'}")
+    print(f"tlogs      {', '.join(channel['tlogs'])}")
+    print(f"channel    {channel['periods']} periods, {lost} datagrams lost to emulated faults, "
+          f"drops {channel['drops'] or 'none'}")
+    print(f"open it    {_rerun_command()} {result.recording}")
+    print(f"wall time  {result.wall_time:.1f} s ({channel['clock']})")
+    return 0
+
+
+def _part(args: argparse.Namespace) -> int:
+    import importlib
+
+    return importlib.import_module(args.module).main(args.rest)
+
+
 def _rerun_command() -> str:
     """The viewer installed beside this interpreter (pip puts it in the same bin/)."""
     beside = Path(sys.executable).parent / "rerun"
     return str(beside) if beside.exists() else "rerun"
-
-
-def _source_text(name_or_path: str) -> str:
-    from importlib import resources
-
-    path = Path(name_or_path)
-    if path.is_file():
-        return path.read_text(encoding="utf-8")
-    return (resources.files("chaoslink") / "scenarios" / f"{name_or_path}.toml").read_text(
-        encoding="utf-8")
 
 
 class _progress:
@@ -223,12 +314,12 @@ def _sweep(args: argparse.Namespace) -> int:
 
     from rich.console import Console
 
-    from .scenario import load
+    from .scenario import load, source_text
     from .sweep import parse_grid, plot_sweep, run_sweep, write_csv
 
     name, values = parse_grid(args.param)
     scenario = load(args.scenario)  # validates the name and the file before anything runs
-    text = _source_text(args.scenario)
+    text = source_text(args.scenario)
     overrides = {k: v for k, v in (("duration", args.duration),
                                    ("exchange_period", args.exchange_period)) if v is not None}
     seeds = list(range(1, args.seeds + 1))

@@ -24,8 +24,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from .channel import true_sigma
-from .topology import (components, detect_events, estimated_distances, neighbour_changes,
-                       score_events, three_node_adjacency, topology_changes)
+from .topology import (
+    components,
+    detect_events,
+    estimated_distances,
+    neighbour_changes,
+    score_events,
+    three_node_adjacency,
+    topology_changes,
+)
 
 SYNC_TOLERANCE = 1e-2
 SYNC_HOLD = 20.0
@@ -227,7 +234,7 @@ def identification(s: Samples, flips: np.ndarray, start: float | None, scenario)
         "ahat_blocked_reported_fraction": blocked_ok,
         "ahat_switch_lag_median": _round(float(np.median(lags))) if lags else None,
         "ahat_switch_lag_max": _round(float(np.max(lags))) if lags else None,
-        "ahat_switches": int(len(flips)),
+        "ahat_switches": len(flips),
     }
 
 

@@ -77,6 +77,9 @@ class Endpoint:
             return []
         out = []
         for item in parsed:
+            if isinstance(item, mavlink.MAVLink_unknown):  # an id outside common.xml
+                self.drops["unknown_id"] += 1
+                continue
             if isinstance(item, mavlink.MAVLink_bad_data):
                 self.drops[_reason(item)] += 1
                 continue

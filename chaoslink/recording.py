@@ -307,9 +307,10 @@ class ChannelPart(Part):
 
     def emit(self, t, p, gains, stats):
         channel_columns(self.rec, t, np.array(p), np.array(gains))
-        for key in stats[0]:
-            for i, values in enumerate(zip(*(row[key] for row in stats))):
-                _scalars(self.rec, f"channel/{i}/{key}", t, np.array(values, dtype=float))
+        for i, first in enumerate(stats[0]):  # stats: per row, one dict per agent link
+            for key in first:
+                _scalars(self.rec, f"channel/{i}/{key}", t,
+                         np.array([row[i][key] for row in stats], dtype=float))
 
 
 class AgentPart(Part):

@@ -469,3 +469,14 @@ def with_overrides(scenario: Scenario, *, seed: int | None = None, duration: flo
     if exchange_period is not None and coupling is None:
         changes["coupling"] = "sampled"
     return dataclasses.replace(scenario, **changes) if changes else scenario
+
+
+def source_text(name_or_path: str) -> str:
+    """The TOML text of a scenario file or of a built-in scenario (recorded with each run)."""
+    from importlib import resources
+
+    path = Path(name_or_path)
+    if path.is_file():
+        return path.read_text(encoding="utf-8")
+    return (resources.files("chaoslink") / "scenarios" / f"{name_or_path}.toml").read_text(
+        encoding="utf-8")

@@ -87,7 +87,7 @@ class Detector:
 
     def windows(self, dt: float) -> dict[str, int]:
         """Window lengths in samples for a sampling interval ``dt``."""
-        n = lambda span, low=1: max(low, round(span / dt))  # noqa: E731
+        n = lambda span, low=1: max(low, round(span / dt))
         return {"level": n(self.level_window), "sync": n(self.sync_window),
                 "settle": n(self.settle_window, 2), "large": n(self.large_confirm),
                 "tight": n(self.settled_time), "warm": n(self.warmup),

@@ -9,6 +9,7 @@ position at time t is found by linear interpolation in that table.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -60,7 +61,9 @@ class Tracks:
         return np.stack([_track_row(e) for e in self.tracks])
 
 
+@functools.lru_cache(maxsize=256)
 def _track_row(e: Ellipse) -> np.ndarray:
+    """One track's table row (cached: agents ask for it every exchange period)."""
     a, b = e.axes
     theta = np.linspace(0.0, 2 * np.pi, 64 * TABLE + 1)
     speed = np.hypot(a * np.sin(theta), b * np.cos(theta))
@@ -71,7 +74,9 @@ def _track_row(e: Ellipse) -> np.ndarray:
     # θ(t) = sign · θ_table(s): start where sign · θ_table = phase
     start = float(np.interp((sign * math.radians(e.phase_deg)) % (2 * np.pi), theta, arc))
     head = [e.center[0], e.center[1], a, b, math.radians(e.angle_deg), e.speed, lap, start, sign]
-    return np.concatenate([head, even])
+    row = np.concatenate([head, even])
+    row.flags.writeable = False
+    return row
 
 
 # columns of a table row: the constants, then θ at TABLE + 1 evenly spaced arc lengths

@@ -43,6 +43,9 @@ from chaoslink.wire import from_global
 log = logging.getLogger("sitl.medium")
 MEDIUM_SYSID = 250
 RETRY = 0.2  # s before a missing vehicle position is requested again
+UNWANTED = tuple((m, -1.0) for m in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                                     mavlink.MAVLINK_MSG_ID_ATTITUDE,
+                                     mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE))
 LINGER = 1.0  # s the medium stays after the last period, answering repeated CL_TX
 
 
@@ -186,13 +189,14 @@ class Medium:
     def _from_vehicle(self, index: int, message) -> None:
         if message.get_type() != "GLOBAL_POSITION_INT":
             return
-        p = from_global(np.array([message.lat]), np.array([message.lon]),
-                        np.array([message.alt]), ex.site_of(self.scenario))[0]
-        if not np.all(np.isfinite(p)):
+        fix = (message.lat, message.lon, message.alt)
+        if not (-900_000_000 <= message.lat <= 900_000_000
+                and -1_800_000_000 <= message.lon <= 1_800_000_000):
+            self.vehicle_endpoints[index].drops["bad_position"] += 1
             return
-        tick = int(round(message.time_boot_ms / (self.period * 1e3)))
-        self.positions[(index, tick)] = p
-        self.latest_position[index] = p
+        tick = round(message.time_boot_ms / (self.period * 1e3))
+        self.positions[(index, tick)] = fix
+        self.latest_position[index] = fix
 
     # ------------------------------------------------------------------ the clock
 
@@ -206,7 +210,7 @@ class Medium:
                     self.waiting_since = now
                 break
             self.waiting_since = None
-            p = np.array([self.positions[(i, self.tick)] for i in range(self.count)])
+            p = self._local([self.positions[(i, self.tick)] for i in range(self.count)])
             h = np.array([self.h[(i, self.tick)][0] for i in range(self.count)])
             sigma = np.array([self.h[(i, self.tick)][1] for i in range(self.count)])
             out.extend(self._exchange(self.tick, p, h, sigma))
@@ -225,7 +229,7 @@ class Medium:
             return []
         out = []
         while not self.finished and now >= self.started_wall + self.tick * self.period / self.time_scale:
-            p = np.array([self.latest_position[i] for i in range(self.count)])
+            p = self._local([self.latest_position[i] for i in range(self.count)])
             h = np.array([self.latest_h[i][1] for i in range(self.count)])
             sigma = np.array([self.latest_h[i][2] for i in range(self.count)])
             out.extend(self._exchange(self.tick, p, h, sigma))
@@ -233,6 +237,11 @@ class Medium:
             if self.tick > self.ticks_total:
                 self.finished, self.finished_at = True, self.now
         return out
+
+    def _local(self, fixes: list[tuple[int, int, int]]) -> np.ndarray:
+        """GLOBAL_POSITION_INT (lat, lon, alt) of every vehicle into the site frame, at once."""
+        lat, lon, alt = (np.array(column, dtype=np.int64) for column in zip(*fixes))
+        return from_global(lat, lon, alt, ex.site_of(self.scenario))
 
     def _exchange(self, tick: int, p: np.ndarray, h: np.ndarray, sigma: np.ndarray):
         """One period: r for every agent (with faults), sent; the period recorded."""
@@ -302,10 +311,13 @@ class Medium:
                                                      mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
             out.append((f"vehicle-{i}", endpoint.encode(beat), None))
             if i not in self.latest_position:
-                ask = mavlink.MAVLink_command_long_message(
-                    i + 1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, self.period * 1e6, 0, 0, 0, 0, 0)
-                out.append((f"vehicle-{i}", endpoint.encode(ask), None))
+                # ask for positions every period, and for nothing else
+                for msg_id, interval in ((mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                                          self.period * 1e6), *UNWANTED):
+                    ask = mavlink.MAVLink_command_long_message(
+                        i + 1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, interval,
+                        0, 0, 0, 0, 0)
+                    out.append((f"vehicle-{i}", endpoint.encode(ask), None))
         return out
 
     def _request_missing(self):
@@ -353,6 +365,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--record")
     parser.add_argument("--recording-id", default="")
     parser.add_argument("--stats", help="write link statistics here (JSON) at the end")
+    parser.add_argument("--progress", action="store_true",
+                        help="print 'progress PERIOD TOTAL' lines on stdout (for the launcher)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="medium %(levelname)s %(message)s")
     scenario = load_scenario(args.scenario, json.loads(args.overrides))
@@ -370,8 +384,17 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
     signal.signal(signal.SIGINT, lambda *_: stopping.append(True))
     started = time.monotonic()
+    shown = [-1, 0.0]
+
+    def stop() -> bool:
+        now = time.monotonic()
+        if args.progress and medium.tick != shown[0] and now - shown[1] > 0.2:
+            shown[:] = [medium.tick, now]
+            print(f"progress {medium.tick} {medium.ticks_total + 1}", flush=True)
+        return bool(stopping)
+
     try:
-        serve(medium, transports, stop=lambda: bool(stopping))
+        serve(medium, transports, stop=stop)
     finally:
         if recorder is not None:
             recorder.close()

@@ -69,10 +69,29 @@ SIM_STREAMS = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.1,
                mavlink.MAVLINK_MSG_ID_ATTITUDE: 0.1,
                mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: 0.1}
 
+CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
+FLIGHT_SW_VERSION = (1 << 24) | (0 << 16) | (0 << 8) | 0xFF  # 1.0.0 release
+ANSWERABLE = {*SIM_STREAMS, *WALL_STREAMS, mavlink.MAVLINK_MSG_ID_HEARTBEAT,
+              mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
+
 
 def port_of(base: int, index: int) -> int:
     """Vehicle ``index``'s UDP port: ArduPilot's multi-vehicle stride of 10."""
     return base + 10 * index
+
+
+@dataclass
+class Streams:
+    """What one peer has asked a vehicle for: intervals (s; None = off) and one-shots.
+
+    Each peer of a vehicle port is its own link, as each of ArduPilot's serial ports
+    has its own stream rates: the agent and the channel emulator get what each asked.
+    """
+
+    intervals: dict = field(default_factory=dict)
+    next_due: dict = field(default_factory=dict)
+    once: set = field(default_factory=set)
 
 
 @dataclass
@@ -90,10 +109,8 @@ class Vehicle:
     stream_since: float | None = None
     stream_count: int = 0
     last_stream: float = -math.inf
-    intervals: dict = field(default_factory=dict)
-    next_due: dict = field(default_factory=dict)
+    peers: dict = field(default_factory=dict)   # peer → its Streams
     next_wall: dict = field(default_factory=dict)
-    once: set = field(default_factory=set)
     holding: bool = False
 
     @property
@@ -106,7 +123,7 @@ class Plant:
 
     def __init__(self, scenario, *, personality: str = "px4", lockstep: bool = True,
                  time_scale: float = 1.0, clock_start: float = 0.0,
-                 recorder=None) -> None:
+                 recorder=None, free_run: bool = False) -> None:
         self.sc = scenario
         self.setup = prepare(scenario)
         self.site = ex.site_of(scenario)
@@ -126,6 +143,8 @@ class Plant:
         self.recorder = recorder
         self.last_recorded = -math.inf
         self.next_idle = clock_start
+        self.global_cache = None
+        self.default_streams = personality == "px4"  # ArduPilot: streams off until asked
         adapter = ADAPTERS[personality]
         self.vehicles = [Vehicle(i, Endpoint(i + 1, 1), adapter)
                          for i in range(scenario.n_agents)]
@@ -134,6 +153,10 @@ class Plant:
         self.next_heartbeat = clock_start
         self.form = self._formation_array()
         self.ticks_total = self.setup.n_steps // self.k_ex
+        if free_run:  # a plant on its own (a ground station flies it): physics from launch
+            if lockstep:
+                raise ValueError("free_run needs the real-time clock (lockstep=False)")
+            self.started, self.wall_start = True, clock_start
 
     # ------------------------------------------------------------------ service API
 
@@ -154,6 +177,8 @@ class Plant:
         index = int(link.split("-")[1])
         vehicle = self.vehicles[index]
         out = []
+        if self.started and not self.lockstep:  # what arrives now applies from now on
+            out.extend(self._advance_realtime(now))
         for message in vehicle.endpoint.receive(data):
             out.extend(self._handle(vehicle, message, peer, now))
         if self.lockstep and self.started:
@@ -164,14 +189,14 @@ class Plant:
         return out
 
     def _requested(self):
-        """Messages asked for with MAV_CMD_REQUEST_MESSAGE, sent right away."""
+        """Messages asked for with MAV_CMD_REQUEST_MESSAGE, sent right away to the asker."""
         out = []
         for vehicle in self.vehicles:
-            for msg_id in sorted(vehicle.once):
-                if msg_id == mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE and self.kind != "leader":
-                    continue
-                out.append(self._send(vehicle, self._message(vehicle, msg_id)))
-            vehicle.once.clear()
+            for peer, streams in vehicle.peers.items():
+                for msg_id in sorted(streams.once):
+                    if msg_id != mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE or self.kind == "leader":
+                        out.append(self._send(vehicle, self._message(vehicle, msg_id), peer))
+                streams.once.clear()
         return out
 
     def on_timer(self, now: float):
@@ -190,25 +215,36 @@ class Plant:
         elif not self.started and now >= self.next_idle:
             self.next_idle = now + IDLE_STREAM
             for vehicle in self.vehicles:
-                for msg_id, interval in SIM_STREAMS.items():
-                    if vehicle.intervals.get(msg_id, interval) is not None and (
-                            msg_id != mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE
-                            or self.kind == "leader"):
-                        out.append(self._send(vehicle, self._message(vehicle, msg_id)))
+                for msg_id in self._sim_streams():
+                    wanted = [peer for peer, streams in vehicle.peers.items()
+                              if self._interval(streams, msg_id) is not None]
+                    if wanted:
+                        data = self._send(vehicle, self._message(vehicle, msg_id))[1]
+                        out.extend((self.link(vehicle.index), data, peer) for peer in wanted)
         return out
 
     # ------------------------------------------------------------------ messages in
 
     def _handle(self, vehicle: Vehicle, message, peer, now: float):
         kind = message.get_type()
+        streams = vehicle.peers.get(peer)
+        if streams is None:
+            streams = vehicle.peers[peer] = Streams()
         if kind == "COMMAND_LONG" and message.target_system in (0, vehicle.index + 1):
-            return [self._send(vehicle, self._command(vehicle, message, now), peer)]
+            return [self._send(vehicle, self._command(vehicle, message, now, streams), peer)]
         if kind == "SET_POSITION_TARGET_LOCAL_NED" and \
                 message.target_system in (0, vehicle.index + 1):
             self._setpoint(vehicle, message, now)
         return []
 
-    def _command(self, vehicle: Vehicle, cmd, now: float):
+    def _command(self, vehicle: Vehicle, cmd, now: float, streams: Streams):
+        before = (vehicle.armed, vehicle.mode)
+        ack = self._command_ack(vehicle, cmd, now, streams)
+        if (vehicle.armed, vehicle.mode) != before:  # state changes are announced at once
+            streams.once.add(mavlink.MAVLINK_MSG_ID_HEARTBEAT)
+        return ack
+
+    def _command_ack(self, vehicle: Vehicle, cmd, now: float, streams: Streams):
         result = mavlink.MAV_RESULT_ACCEPTED
         c = cmd.command
         if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
@@ -226,15 +262,20 @@ class Plant:
                 vehicle.mode, vehicle.holding = mode, False
         elif c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval = int(cmd.param1), cmd.param2
-            if interval < 0:
-                vehicle.intervals[msg_id] = None
+            if not math.isfinite(interval):
+                result = mavlink.MAV_RESULT_DENIED
+            elif interval < 0:
+                streams.intervals[msg_id] = None
             elif interval == 0:
-                vehicle.intervals.pop(msg_id, None)
+                streams.intervals.pop(msg_id, None)
             else:
-                vehicle.intervals[msg_id] = interval / 1e6
-            vehicle.next_due.pop(msg_id, None)
+                streams.intervals[msg_id] = interval / 1e6
+            streams.next_due.pop(msg_id, None)
         elif c == mavlink.MAV_CMD_REQUEST_MESSAGE:
-            vehicle.once.add(int(cmd.param1))
+            if int(cmd.param1) in ANSWERABLE:
+                streams.once.add(int(cmd.param1))
+            else:
+                result = mavlink.MAV_RESULT_UNSUPPORTED
         else:
             result = mavlink.MAV_RESULT_UNSUPPORTED
         return mavlink.MAVLink_command_ack_message(c, result, 0, 0, cmd.get_srcSystem(),
@@ -324,7 +365,7 @@ class Plant:
                         vehicle.mode = vehicle.adapter.hold_mode
                 accel[i] = -self.v[i] / TAU_V if self.kind != "static" else 0.0
                 continue
-            mask, position, velocity, acc = sp
+            _mask, position, velocity, acc = sp
             if position is not None:
                 self.p[i] = position
                 self.v[i] = velocity if velocity is not None else 0.0
@@ -353,23 +394,34 @@ class Plant:
 
     # ------------------------------------------------------------------ messages out
 
+    def _sim_streams(self) -> list[int]:
+        return [m for m in SIM_STREAMS
+                if m != mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE or self.kind == "leader"]
+
+    def _interval(self, streams: Streams, msg_id: int) -> float | None:
+        """A peer's interval for ``msg_id``: its own, else the personality's default."""
+        if msg_id in streams.intervals:
+            return streams.intervals[msg_id]
+        return SIM_STREAMS[msg_id] if self.default_streams else None
+
     def _streams(self, now: float):
+        """Every message due at the current simulation time, each to the peers it is due to.
+
+        A message goes out encoded once (one sequence number on the vehicle's port).
+        """
         out = []
         for vehicle in self.vehicles:
-            for msg_id, default in SIM_STREAMS.items():
-                interval = vehicle.intervals.get(msg_id, default)
-                if msg_id == mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE and self.kind != "leader":
-                    continue
-                due = vehicle.next_due.get(msg_id, 0.0)
-                requested = msg_id in vehicle.once
-                if interval is not None and self.sim + 1e-9 >= due or requested:
-                    if interval is not None:
-                        vehicle.next_due[msg_id] = self.sim + interval
-                    vehicle.once.discard(msg_id)
-                    out.append(self._send(vehicle, self._message(vehicle, msg_id)))
-            for msg_id in list(vehicle.once):
-                vehicle.once.discard(msg_id)
-                out.append(self._send(vehicle, self._message(vehicle, msg_id)))
+            for msg_id in self._sim_streams():
+                due_to = []
+                for peer, streams in vehicle.peers.items():
+                    interval = self._interval(streams, msg_id)
+                    if interval is not None and self.sim + 1e-9 >= streams.next_due.get(msg_id,
+                                                                                         0.0):
+                        streams.next_due[msg_id] = self.sim + interval
+                        due_to.append(peer)
+                if due_to:
+                    data = self._send(vehicle, self._message(vehicle, msg_id))[1]
+                    out.extend((self.link(vehicle.index), data, peer) for peer in due_to)
         return out
 
     def _send(self, vehicle: Vehicle, message, peer=None):
@@ -393,7 +445,7 @@ class Plant:
                 t_ms, float(p[1]), float(p[0]), -float(self.site.altitude),
                 float(v[1]), float(v[0]), 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            lat, lon, alt = to_global(p[None, :], self.site)
+            lat, lon, alt = (column[i:i + 1] for column in self._global())
             heading = int(round(math.degrees(math.atan2(v[0], v[1])) % 360 * 100)) \
                 if np.hypot(*v) > 1e-3 else 65535
             return mavlink.MAVLink_global_position_int_message(
@@ -421,8 +473,18 @@ class Plant:
                 0.0, 0.0, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return self._heartbeat(vehicle)
-        return mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO,
-                                                  f"message {msg_id} not supported".encode())
+        if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return mavlink.MAVLink_autopilot_version_message(
+                CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
+                vehicle.index + 1)
+        raise ValueError(f"message {msg_id} is not one the plant sends")
+
+    def _global(self):
+        """Every vehicle's GLOBAL_POSITION_INT fields, converted once per simulation time
+        (vectorized, as the in-process sampled mode converts them)."""
+        if self.global_cache is None or self.global_cache[0] != self.sim:
+            self.global_cache = (self.sim, to_global(self.p, self.site))
+        return self.global_cache[1]
 
     def _obstacle_distance(self, i: int, t_ms: int):
         from chaoslink.motion import scan
@@ -465,14 +527,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--personality", choices=sorted(ADAPTERS), default="px4")
     parser.add_argument("--realtime", action="store_true")
     parser.add_argument("--time-scale", type=float, default=1.0)
+    parser.add_argument("--free-run", action="store_true",
+                        help="real time from launch, without waiting for every vehicle to "
+                             "follow setpoints (a plant flown by a ground station or MAVSDK)")
     parser.add_argument("--record", help="write positions to this .rrd part")
     parser.add_argument("--recording-id", default="")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="plant %(levelname)s %(message)s")
     scenario = load_scenario(args.scenario, json.loads(args.overrides))
     recorder = PlantPart(args.record, args.recording_id) if args.record else None
-    plant = Plant(scenario, personality=args.personality, lockstep=not args.realtime,
-                  time_scale=args.time_scale, clock_start=time.monotonic(), recorder=recorder)
+    realtime = args.realtime or args.free_run
+    plant = Plant(scenario, personality=args.personality, lockstep=not realtime,
+                  time_scale=args.time_scale, clock_start=time.monotonic(), recorder=recorder,
+                  free_run=args.free_run)
     transports = {plant.link(i): UdpTransport(parse(f"udpin:{args.host}:"
                                                     f"{port_of(args.base_port, i)}"))
                   for i in range(scenario.n_agents)}

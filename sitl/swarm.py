@@ -1,0 +1,401 @@
+"""The swarm launcher: one plant, one channel emulator and one agent per vehicle, as processes.
+
+Theory of operation
+-------------------
+``chaoslink swarm SCENARIO`` plans where everything listens, refuses a plan with
+duplicate system ids or ports already taken, prints the connection table, starts
+
+    plant    python -m sitl.plant     vehicle i on udpin:HOST:BASE+10i, sysid i+1
+    medium   python -m sitl.medium    agents on udpin:HOST:MEDIUM_PORT; udpout to each vehicle
+    agent i  python -m chaoslink.agent  udpout to vehicle i and to the medium
+
+and supervises them: the medium reports its progress on stdout; the run ends when
+the medium and every agent have finished (then the plant is stopped). Ctrl-C or
+SIGTERM stops every child (SIGTERM, then SIGKILL after a grace period); a child that
+dies stops the others and the launcher exits non-zero naming it; children get
+PR_SET_PDEATHSIG so none outlives a killed launcher; a run that makes no progress for
+``stall_timeout`` seconds is stopped the same way.
+
+Each process writes its part of the recording under one recording id
+(``parts/*.rrd``); the launcher merges the parts into ``RUN/<scenario>.rrd``, derives
+``summary.json`` from that recording alone (the keys of ``chaoslink simulate`` plus
+``swarm``: clock, channel statistics, processes) and keeps one ``.tlog`` per vehicle
+link, written by its agent.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from chaoslink.errors import ChaoslinkError
+from sitl.plant import port_of
+
+HOST = "127.0.0.1"
+BASE_PORT = 14560       # vehicle i: BASE_PORT + 10 i (ArduPilot's SITL instance stride)
+MEDIUM_PORT = 14600     # default; moved above the vehicles' ports when they reach it
+GRACE = 5.0             # s a child gets to exit after SIGTERM
+RESERVED_SYSIDS = {250: "the channel emulator", 255: "ground stations"}
+
+
+class SwarmError(ChaoslinkError):
+    """A swarm that cannot start or did not finish; the message names the part and the fix."""
+
+
+@dataclass(frozen=True)
+class Slot:
+    index: int
+    sysid: int
+    port: int
+
+
+@dataclass(frozen=True)
+class Plan:
+    host: str
+    vehicles: tuple[Slot, ...]
+    medium_port: int
+
+    def table(self) -> list[dict]:
+        """Per vehicle: what to paste into QGroundControl, MAVProxy and MAVSDK."""
+        return [{"vehicle": s.index, "sysid": s.sysid, "port": s.port,
+                 "qgroundcontrol": f"UDP link, server {self.host}:{s.port}",
+                 "mavproxy": f"mavproxy.py --master=udpout:{self.host}:{s.port}",
+                 "mavsdk": f"udpout://{self.host}:{s.port}"} for s in self.vehicles]
+
+
+def plan(count: int, *, host: str = HOST, base_port: int = BASE_PORT,
+         medium_port: int | None = None, sysids: list[int] | None = None) -> Plan:
+    """Where every vehicle and the medium listen (not yet checked: see :func:`check`)."""
+    ids = sysids if sysids is not None else [i + 1 for i in range(count)]
+    vehicles = tuple(Slot(i, ids[i], port_of(base_port, i)) for i in range(count))
+    if medium_port is None:
+        medium_port = MEDIUM_PORT
+        while any(abs(s.port - medium_port) < 10 for s in vehicles):
+            medium_port += 10
+    return Plan(host, vehicles, medium_port)
+
+
+def check(p: Plan) -> None:
+    """Refuse duplicate system ids and port collisions before anything starts."""
+    seen: dict[int, int] = {}
+    for s in p.vehicles:
+        if not 1 <= s.sysid <= 254 or s.sysid in RESERVED_SYSIDS:
+            owner = RESERVED_SYSIDS.get(s.sysid, "outside MAVLink's 1-254")
+            raise SwarmError(f"vehicle {s.index}: system id {s.sysid} is reserved for {owner} "
+                             "(fix: use system ids 1-249)")
+        if s.sysid in seen:
+            raise SwarmError(f"vehicles {seen[s.sysid]} and {s.index} share system id {s.sysid} "
+                             "(fix: give every vehicle its own system id)")
+        seen[s.sysid] = s.index
+    owners: dict[int, str] = {}
+    for port, owner in [(s.port, f"vehicle {s.index}") for s in p.vehicles] + \
+            [(p.medium_port, "the channel emulator")]:
+        if not 1024 <= port <= 65535:
+            raise SwarmError(f"{owner}: port {port} is outside 1024-65535 "
+                             "(fix: a lower --base-port or fewer vehicles)")
+        if port in owners:
+            raise SwarmError(f"{owner} and {owners[port]} both want UDP port {port} "
+                             "(fix: move --medium-port or --base-port)")
+        owners[port] = owner
+        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            probe.bind((p.host, port))
+        except OSError:
+            raise SwarmError(f"{owner}: UDP port {port} on {p.host} is already in use "
+                             "(another swarm or SITL running? fix: stop it or use --base-port "
+                             "/ --medium-port)") from None
+        finally:
+            probe.close()
+
+
+# --------------------------------------------------------------------------- processes
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    log: Path
+    process: subprocess.Popen | None = None
+    finished: bool = False
+
+    @property
+    def code(self) -> int | None:
+        return None if self.process is None else self.process.poll()
+
+
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child
+    """PR_SET_PDEATHSIG: the kernel sends SIGTERM to the child if the launcher dies."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
+    except OSError:
+        pass
+
+
+@dataclass
+class Options:
+    realtime: bool = False
+    time_scale: float = 1.0
+    personality: str = "px4"
+    base_port: int = BASE_PORT
+    medium_port: int | None = None
+    loss: float = 0.0
+    latency: float = 0.0
+    jitter: float = 0.0
+    duplicate: float = 0.0
+    stall_timeout: float = 60.0
+    keep_parts: bool = False
+
+
+@dataclass
+class Result:
+    out: Path
+    recording: Path
+    summary: dict
+    wall_time: float
+    plan: Plan
+    children: list[Child] = field(default_factory=list)
+
+
+def swarm_overrides(scenario, overrides: dict, exchange_period: float | None) -> dict:
+    """The swarm exchanges r every period: sampled coupling, 0.05 unless told."""
+    out = dict(overrides)
+    if scenario.coupling != "sampled" or exchange_period is not None:
+        out["coupling"] = "sampled"
+        out["exchange_period"] = exchange_period or 0.05
+    return out
+
+
+def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
+        progress: Callable[[int, int], None] | None = None,
+        announce: Callable[[Plan], None] | None = None) -> Result:
+    """Launch, supervise and collect a swarm run (see the module docstring)."""
+    from chaoslink.runs import load_scenario
+
+    scenario = load_scenario(scenario_arg, overrides)
+    the_plan = plan(scenario.n_agents, base_port=options.base_port,
+                    medium_port=options.medium_port)
+    check(the_plan)
+    if announce is not None:
+        announce(the_plan)
+    _warm_kernel(scenario)
+    out.mkdir(parents=True, exist_ok=True)
+    parts, logs = out / "parts", out / "logs"
+    parts.mkdir(exist_ok=True)
+    logs.mkdir(exist_ok=True)
+    for stale in list(parts.glob("*.rrd")) + list(out.glob("*.tlog")) + list(out.glob("*.rrd")):
+        stale.unlink()
+    recording_id = str(uuid.uuid4())
+    common = ["--scenario", scenario_arg, "--overrides", json.dumps(overrides),
+              "--recording-id", recording_id]
+    clock = (["--realtime", "--time-scale", str(options.time_scale)] if options.realtime else [])
+    py = [sys.executable, "-u", "-m"]
+    host = the_plan.host
+    children = [Child("plant", py + ["sitl.plant", *common, *clock, "--host", host,
+                                     "--base-port", str(options.base_port),
+                                     "--personality", options.personality,
+                                     "--record", str(parts / "plant.rrd")], logs / "plant.log"),
+                Child("medium", py + ["sitl.medium", *common, *clock,
+                                      "--listen", f"udpin:{host}:{the_plan.medium_port}",
+                                      "--base-port", str(options.base_port),
+                                      "--loss", str(options.loss),
+                                      "--latency", str(options.latency),
+                                      "--jitter", str(options.jitter),
+                                      "--duplicate", str(options.duplicate),
+                                      "--record", str(parts / "medium.rrd"),
+                                      "--stats", str(out / "channel.json"), "--progress"],
+                      logs / "medium.log")]
+    for s in the_plan.vehicles:
+        children.append(Child(f"agent {s.index}", py + [
+            "chaoslink.agent", *common, *clock, "--id", str(s.index),
+            "--vehicle", f"udpout:{host}:{s.port}",
+            "--medium", f"udpout:{host}:{the_plan.medium_port}",
+            "--record", str(parts / f"agent-{s.index}.rrd"),
+            "--tlog", str(out / f"vehicle-{s.index}.tlog")], logs / f"agent-{s.index}.log"))
+    started = time.monotonic()
+    supervisor = _Supervisor(children, options.stall_timeout, progress)
+    supervisor.run()
+    wall = time.monotonic() - started
+    return _collect(scenario, scenario_arg, overrides, out, recording_id, options, the_plan,
+                    children, wall)
+
+
+def _warm_kernel(scenario) -> None:
+    """Compile (or load from numba's cache) the steps every agent runs, once, here:
+    N agents compiling at once on a small machine would each take the full time."""
+    import numpy as np
+
+    from chaoslink import kernel as K
+    from chaoslink.simulate import prepare
+
+    setup = prepare(scenario)
+    prm = K._parameters(setup)
+    init = setup.initial
+    K.chaos_steps(prm, init.x[:1].copy(), init.m[:1].copy(), init.n[:1].copy(), np.zeros(1), 1)
+    form = K._formation_array(scenario) if setup.kind == "formation" else np.zeros((1, 6))
+    K.plant_steps(scenario.dt, K.LEADER, init.p[:1].copy(), init.v[:1].copy(), np.zeros((1, 2)),
+                  0.0, 1, form[:1])
+
+
+class _Supervisor:
+    """Start the children, follow the medium's progress, stop everything on any failure."""
+
+    def __init__(self, children: list[Child], stall_timeout: float,
+                 progress: Callable[[int, int], None] | None) -> None:
+        self.children, self.stall_timeout, self.progress = children, stall_timeout, progress
+        self.signalled: int | None = None
+        self.buffer = b""
+        self.last_tick, self.last_change = -1, time.monotonic()
+
+    def run(self) -> None:
+        previous = {sig: signal.signal(sig, self._on_signal) for sig in
+                    (signal.SIGINT, signal.SIGTERM)}
+        try:
+            for child in self.children:
+                child.process = subprocess.Popen(
+                    child.argv, stdin=subprocess.DEVNULL,
+                    stdout=subprocess.PIPE if child.name == "medium" else subprocess.DEVNULL,
+                    stderr=open(child.log, "wb"),  # noqa: SIM115  the child owns it
+                    start_new_session=True, preexec_fn=_die_with_parent,  # noqa: PLW1509  no threads here
+                    env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            os.set_blocking(self.children[1].process.stdout.fileno(), False)
+            self._wait()
+        except BaseException:
+            self._stop_all()
+            raise
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+    def _on_signal(self, signum, _frame) -> None:
+        self.signalled = signum
+
+    def _wait(self) -> None:
+        plant, medium, agents = self.children[0], self.children[1], self.children[2:]
+        while True:
+            time.sleep(0.05)
+            self._read_progress(medium)
+            if self.signalled is not None:
+                self._stop_all()
+                name = signal.Signals(self.signalled).name
+                raise SwarmInterrupted(f"stopped by {name}; every child was stopped "
+                                       f"(logs in {plant.log.parent})", self.signalled)
+            for child in self.children:
+                code = child.code
+                if code is None or child.finished:
+                    continue
+                if code == 0 and child is not plant:
+                    child.finished = True
+                    continue
+                self._stop_all()
+                raise SwarmError(f"{child.name} (pid {child.process.pid}) exited with code "
+                                 f"{code} before the run ended; stopped the others. Its log: "
+                                 f"{child.log}\n{_tail(child.log)}")
+            if medium.finished and all(a.finished for a in agents):
+                self._stop(plant)
+                return
+            if time.monotonic() - self.last_change > self.stall_timeout:
+                self._stop_all()
+                raise SwarmError(f"no progress for {self.stall_timeout:g} s (stuck at period "
+                                 f"{self.last_tick}); stopped every child. See the logs in "
+                                 f"{medium.log.parent}\n{_tail(medium.log)}")
+
+    def _read_progress(self, medium: Child) -> None:
+        try:
+            chunk = medium.process.stdout.read() or b""
+        except (BlockingIOError, ValueError):
+            chunk = b""
+        self.buffer += chunk
+        *lines, self.buffer = self.buffer.split(b"\n")
+        for line in lines:
+            words = line.split()
+            if len(words) == 3 and words[0] == b"progress":
+                tick, total = int(words[1]), int(words[2])
+                if tick != self.last_tick:
+                    self.last_tick, self.last_change = tick, time.monotonic()
+                if self.progress is not None:
+                    self.progress(tick, total)
+
+    def _stop(self, child: Child) -> None:
+        if child.process is None or child.process.poll() is not None:
+            return
+        child.process.send_signal(signal.SIGTERM)
+        try:
+            child.process.wait(GRACE)
+        except subprocess.TimeoutExpired:
+            child.process.kill()
+            child.process.wait()
+
+    def _stop_all(self) -> None:
+        alive = [c for c in self.children if c.process is not None and c.process.poll() is None]
+        for child in alive:
+            child.process.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + GRACE
+        for child in alive:
+            try:
+                child.process.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                child.process.kill()
+                child.process.wait()
+
+
+class SwarmInterrupted(SwarmError):
+    def __init__(self, message: str, signum: int) -> None:
+        super().__init__(message)
+        self.signum = signum
+
+
+def _tail(path: Path, lines: int = 8) -> str:
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError:
+        return ""
+    return "\n".join("    " + line for line in text[-lines:])
+
+
+# --------------------------------------------------------------------------- the run directory
+
+
+def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_id: str,
+             options: Options, the_plan: Plan, children: list[Child], wall: float) -> Result:
+    from chaoslink import __version__
+    from chaoslink.recording import RunInfo, merge_parts
+    from chaoslink.runs import SUMMARY, summary_from_recording
+    from chaoslink.scenario import source_text
+
+    rrd = out / f"{scenario.name}.rrd"
+    clock = "realtime" if options.realtime else "lockstep"
+    info = RunInfo(scenario.name, source_text(scenario_arg), overrides, "swarm", __version__,
+                   wall)
+    parts = sorted((out / "parts").glob("*.rrd"))
+    unreadable = merge_parts(rrd, recording_id, scenario, parts, info, clock=clock,
+                             personality=options.personality, backend="swarm")
+    if unreadable:
+        raise SwarmError(f"recording parts could not be read: {', '.join(unreadable)}")
+    summary = summary_from_recording(rrd)
+    channel = json.loads((out / "channel.json").read_text(encoding="utf-8"))
+    summary["swarm"] = {
+        "clock": clock, "time_scale": options.time_scale if options.realtime else None,
+        "personality": options.personality, "wall_time": round(wall, 3),
+        "periods": channel.get("ticks"), "faults": channel.get("faults"),
+        "links": channel.get("links"), "drops": channel.get("drops"),
+        "vehicles": [{"index": s.index, "sysid": s.sysid, "port": s.port}
+                     for s in the_plan.vehicles],
+        "medium_port": the_plan.medium_port,
+        "tlogs": sorted(p.name for p in out.glob("*.tlog")),
+    }
+    (out / SUMMARY).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    if not options.keep_parts:
+        shutil.rmtree(out / "parts", ignore_errors=True)
+    return Result(out, rrd, summary, wall, the_plan, children)

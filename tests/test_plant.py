@@ -1,0 +1,186 @@
+"""The SITL plant as an autopilot, driven sans-I/O the way a ground station drives it."""
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from chaoslink import load
+from chaoslink.protocol import Endpoint
+from chaoslink.vehicle import ARMED, PX4, VELOCITY_ONLY
+from sitl.plant import Plant
+
+ACCEPTED, DENIED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED
+
+
+class Gcs:
+    """One peer of one vehicle port: sends commands, keeps what the plant sends it."""
+
+    def __init__(self, plant, name="gcs", index=0):
+        self.plant, self.name, self.link = plant, name, f"vehicle-{index}"
+        self.endpoint = Endpoint(255, 190)
+        self.inbox = []
+
+    def send(self, message, now):
+        self._take(self.plant.on_datagram(self.link, self.endpoint.encode(message), self.name,
+                                          now))
+
+    def tick(self, now):
+        self._take(self.plant.on_timer(now))
+
+    def _take(self, out):
+        for link, data, peer in out:
+            if link == self.link and peer in (None, self.name):
+                self.inbox.extend(self.endpoint.receive(data))
+
+    def command(self, command, *params, now=0.0):
+        params = list(params) + [0.0] * (7 - len(params))
+        self.send(mavlink.MAVLink_command_long_message(1, 1, command, 0, *params), now)
+        acks = [m for m in self.inbox if m.get_type() == "COMMAND_ACK" and m.command == command]
+        return acks[-1].result
+
+    def velocity(self, north, east, now):
+        self.send(mavlink.MAVLink_set_position_target_local_ned_message(
+            int(now * 1e3), 1, 1, mavlink.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY, 0, 0, 0,
+            north, east, 0, 0, 0, 0, 0, 0), now)
+
+    def last(self, kind):
+        found = [m for m in self.inbox if m.get_type() == kind]
+        return found[-1] if found else None
+
+    def count(self, kind):
+        return sum(m.get_type() == kind for m in self.inbox)
+
+
+def _plant(personality="px4", scenario="five-robots"):
+    return Plant(load(scenario), personality=personality, lockstep=False, free_run=True)
+
+
+def _fly(gcs, t0, t1, north=1.0, east=0.0, rate=10.0):
+    """Stream velocity setpoints at ``rate`` Hz from t0 to t1, with the plant's timers."""
+    t = t0
+    while t < t1:
+        gcs.velocity(north, east, t)
+        gcs.tick(t)
+        t = round(t + 1.0 / rate, 9)
+    return t
+
+
+def _offboard(gcs, now):
+    return gcs.command(mavlink.MAV_CMD_DO_SET_MODE, *PX4.set_mode(), now=now)
+
+
+@pytest.mark.parametrize("personality, autopilot", [
+    ("px4", mavlink.MAV_AUTOPILOT_PX4), ("ardupilot", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)])
+def test_heartbeat_carries_the_personality(personality, autopilot):
+    plant = _plant(personality)
+    gcs = Gcs(plant)
+    gcs.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 0.0)
+    gcs.tick(0.0)
+    hb = gcs.last("HEARTBEAT")
+    assert hb.autopilot == autopilot and hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
+    assert not hb.base_mode & ARMED
+    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == ACCEPTED
+    assert gcs.last("HEARTBEAT").base_mode & ARMED  # announced at once, not a second later
+
+
+def test_px4_offboard_is_refused_until_setpoints_have_streamed_for_a_second():
+    plant = _plant("px4")
+    gcs = Gcs(plant)
+    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, now=0.0) == ACCEPTED
+    assert _offboard(gcs, 0.0) == DENIED
+    t = _fly(gcs, 0.0, 0.5)
+    assert _offboard(gcs, t) == DENIED
+    t = _fly(gcs, t, 1.2)
+    assert _offboard(gcs, t) == ACCEPTED
+    assert gcs.last("HEARTBEAT").custom_mode == PX4.follow_mode
+
+
+def test_setpoints_move_the_vehicle_only_when_armed_in_the_follow_mode():
+    plant = _plant("px4")
+    gcs = Gcs(plant)
+    start = plant.p[0].copy()
+    t = _fly(gcs, 0.0, 1.5)
+    assert np.allclose(plant.p[0], start)  # disarmed: streamed but not followed
+    gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, now=t)
+    t = _fly(gcs, t, 2.5)
+    assert np.allclose(plant.p[0], start)  # armed but not in OFFBOARD
+    assert _offboard(gcs, t) == ACCEPTED
+    _fly(gcs, t, t + 4.0, north=1.0)
+    moved = plant.p[0] - start
+    assert moved[1] > 2.5 and abs(moved[0]) < 1e-9  # north is the workspace's z
+    assert plant.v[0][1] == pytest.approx(1.0, abs=0.05)
+
+
+@pytest.mark.parametrize("personality, timeout", [("px4", 0.5), ("ardupilot", 3.0)])
+def test_setpoint_timeout_holds_the_vehicle(personality, timeout):
+    plant = _plant(personality)
+    gcs = Gcs(plant)
+    gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, now=0.0)
+    t = _fly(gcs, 0.0, 1.2)
+    assert gcs.command(mavlink.MAV_CMD_DO_SET_MODE, *plant.vehicles[0].adapter.set_mode(),
+                       now=t) == ACCEPTED
+    t = _fly(gcs, t, t + 3.0)
+    assert plant.v[0][1] > 0.9
+    quiet = t + 0.8 * timeout
+    gcs.tick(quiet)
+    assert not plant.vehicles[0].holding and plant.v[0][1] > 0.5 * math.exp(-0.8 * timeout / 0.5)
+    gcs.tick(t + timeout + 4.0)
+    assert plant.vehicles[0].holding and abs(plant.v[0][1]) < 0.01
+    follow = plant.vehicles[0].adapter.follow_mode
+    assert (plant.vehicles[0].mode != follow) == (personality == "px4")  # PX4 leaves OFFBOARD
+
+
+def test_streams_are_per_peer_and_ardupilot_streams_nothing_until_asked():
+    plant = _plant("ardupilot")
+    agent, medium = Gcs(plant, "agent"), Gcs(plant, "medium")
+    for peer in (agent, medium):
+        peer.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 0.0)
+    for k in range(20):
+        agent.tick(k * 0.1)
+    assert agent.count("LOCAL_POSITION_NED") == 0 and agent.count("GLOBAL_POSITION_INT") == 0
+    assert agent.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                         mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 200_000, now=2.0) == ACCEPTED
+    assert agent.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                         mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, math.inf, now=2.0) == DENIED
+    for k in range(21, 61):
+        agent.tick(k * 0.1)
+        medium.tick(k * 0.1)
+    assert 18 <= agent.count("LOCAL_POSITION_NED") <= 22
+    assert medium.count("LOCAL_POSITION_NED") == 0 and agent.count("GLOBAL_POSITION_INT") == 0
+    assert medium.command(mavlink.MAV_CMD_REQUEST_MESSAGE,
+                          mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, now=6.0) == ACCEPTED
+    version = medium.last("AUTOPILOT_VERSION")
+    assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    assert agent.last("AUTOPILOT_VERSION") is None
+    assert medium.command(mavlink.MAV_CMD_REQUEST_MESSAGE, 12345, now=6.0) == \
+        mavlink.MAV_RESULT_UNSUPPORTED
+
+
+def _local_from_fix(lat_e7, lon_e7, origin):
+    """North/east of a fix from the origin, WGS84 radii of curvature (independent of pymap3d)."""
+    a, f = 6378137.0, 1 / 298.257223563
+    e2 = f * (2 - f)
+    phi = math.radians(origin[0])
+    meridian = a * (1 - e2) / (1 - e2 * math.sin(phi) ** 2) ** 1.5
+    normal = a / math.sqrt(1 - e2 * math.sin(phi) ** 2)
+    north = math.radians(lat_e7 / 1e7 - origin[0]) * meridian
+    east = math.radians(lon_e7 / 1e7 - origin[1]) * normal * math.cos(phi)
+    return north, east
+
+
+def test_global_position_is_the_workspace_position_on_the_scenario_site():
+    scenario = load("five-robots")
+    plant = Plant(scenario, personality="px4", lockstep=False, free_run=True)
+    gcs = Gcs(plant, index=3)
+    gcs.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 0.0)
+    for k in range(3):
+        gcs.tick(k * 0.1)
+    fix = gcs.last("GLOBAL_POSITION_INT")
+    local = gcs.last("LOCAL_POSITION_NED")
+    north, east = _local_from_fix(fix.lat, fix.lon, plant.site.origin)
+    y, z = plant.p[3]
+    assert north == pytest.approx(z, abs=0.03) and east == pytest.approx(y, abs=0.03)
+    assert (local.x, local.y) == pytest.approx((z, y), abs=1e-4)
+    assert fix.relative_alt == round(plant.site.altitude * 1e3)

@@ -1,0 +1,87 @@
+"""The sans-I/O MAVLink endpoint: one datagram at a time, every bad byte counted."""
+
+import math
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from chaoslink import protocol as pr
+
+
+def _heartbeat():
+    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                             0, 0, 0, 3)
+
+
+def test_chaos_messages_round_trip_with_their_documented_layout():
+    a, b = pr.Endpoint(1, 191), pr.Endpoint(250, 1)
+    sigma = np.array([0.5, 0.25, 0.125])
+    tx = b.receive(a.encode(pr.chaos_tx(2, 1.25, 3.5, 0.7, sigma_valid=False)))
+    rx = a.receive(b.encode(pr.chaos_rx(2, 1.25, -0.75, sigma, np.array([0.1, 0.2, 0.3]))))
+    (tx,), (rx,) = tx, rx
+    assert pr.is_chaos(tx, pr.TX) and not pr.is_chaos(tx, pr.RX) and pr.is_chaos(rx, pr.RX)
+    assert tx.array_id == 2 and tx.time_usec == 1_250_000 and tx.get_srcSystem() == 1
+    assert tx.get_srcComponent() == 191
+    assert list(tx.data[:3]) == [3.5, np.float32(0.7), 0.0]
+    assert rx.data[0] == -0.75 and list(rx.data[1:4]) == [0.5, 0.25, 0.125]
+    assert np.allclose(rx.data[4:7], [0.1, 0.2, 0.3])
+
+
+def test_each_endpoint_numbers_its_own_link():
+    a, b = pr.Endpoint(1), pr.Endpoint(2)
+    seqs_a = [a.encode(_heartbeat())[4] for _ in range(300)]
+    seqs_b = [b.encode(_heartbeat())[4] for _ in range(3)]
+    assert seqs_a[:3] == [0, 1, 2] and seqs_a[256] == 0 and seqs_a[299] == 43
+    assert seqs_b == [0, 1, 2] and a.sent == 300
+
+
+def test_a_truncated_datagram_does_not_eat_the_next_one():
+    sender, receiver = pr.Endpoint(1), pr.Endpoint(2)
+    good = sender.encode(_heartbeat())
+    assert receiver.receive(good[:7]) == []
+    (message,) = receiver.receive(sender.encode(_heartbeat()))
+    assert message.get_type() == "HEARTBEAT"
+    assert receiver.drops["truncated"] == 1 and receiver.received == 1
+
+
+def test_bad_datagrams_are_counted_by_reason():
+    sender, receiver = pr.Endpoint(1), pr.Endpoint(2)
+    frame = bytearray(sender.encode(_heartbeat()))
+    frame[-1] ^= 0xFF
+    assert receiver.receive(bytes(frame)) == []
+    assert receiver.receive(b"\x00" * 40) == []
+    assert receiver.receive(b"\xfd" * (pr.MAX_DATAGRAM + 1)) == []
+    unknown = bytearray(sender.encode(_heartbeat()))
+    unknown[7:10] = (60_000).to_bytes(3, "little")
+    assert receiver.receive(bytes(unknown)) == []
+    assert receiver.drops["bad_crc"] >= 1 and receiver.drops["oversized"] == 1
+    assert receiver.drops["unknown_id"] == 1
+    assert sum(receiver.drops.values()) >= 4 and receiver.received == 0
+    (ok,) = receiver.receive(sender.encode(_heartbeat()))
+    assert ok.get_type() == "HEARTBEAT"
+
+
+def test_mavlink1_frames_are_decoded_and_counted():
+    v1 = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
+    v1.WIRE_PROTOCOL_VERSION = "1.0"
+    data = _heartbeat().pack(v1, force_mavlink1=True)
+    receiver = pr.Endpoint(2)
+    (message,) = receiver.receive(bytes(data))
+    assert message.get_srcSystem() == 7 and receiver.mavlink1 == 1
+
+
+def test_several_frames_in_one_datagram_and_a_stream_cut_anywhere():
+    sender = pr.Endpoint(1)
+    frames = [sender.encode(_heartbeat()) for _ in range(3)]
+    assert len(pr.Endpoint(2).receive(b"".join(frames))) == 3
+    stream = b"junk" + b"".join(frames)
+    whole, rest = pr.split_frames(stream[:30])
+    more, rest = pr.split_frames(rest + stream[30:])
+    assert whole + more == frames and rest == b""
+
+
+def test_non_finite_payloads_are_recognised():
+    a = pr.Endpoint(1)
+    (good,) = pr.Endpoint(2).receive(a.encode(pr.chaos_tx(0, 0.0, 1.0, 1.0)))
+    (bad,) = pr.Endpoint(2).receive(a.encode(pr.chaos_tx(0, 0.0, math.nan, 1.0)))
+    assert pr.finite_values(good, 2) and not pr.finite_values(bad, 2)

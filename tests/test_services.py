@@ -1,0 +1,48 @@
+"""Plant, channel emulator and agents wired in memory: the swarm's logic, no sockets.
+
+The lockstep services must reproduce the in-process sampled run exactly (the one
+rule); the real-process version of this is tests/test_swarm.py.
+"""
+
+import numpy as np
+import pytest
+from bus import Bus
+
+from chaoslink.agent import Agent
+from chaoslink.runs import load_scenario
+from chaoslink.simulate import simulate
+from sitl.medium import Medium
+from sitl.plant import Plant
+
+
+def _swarm(scenario, personality="px4"):
+    bus = Bus()
+    plant = Plant(scenario, personality=personality, clock_start=0.0)
+    medium = Medium(scenario)
+    agents = [Agent(scenario, i) for i in range(scenario.n_agents)]
+    bus.add("plant", plant)
+    bus.add("medium", medium)
+    for i, agent in enumerate(agents):
+        bus.add(f"agent{i}", agent)
+        bus.connect((f"agent{i}", "vehicle"), ("plant", f"vehicle-{i}"))
+        bus.connect((f"agent{i}", "medium"), ("medium", "agents"))
+        bus.connect(("medium", f"vehicle-{i}"), ("plant", f"vehicle-{i}"))
+    bus.run(lambda: all(a.done() for a in agents) and medium.finished, max_time=300)
+    return bus, plant, medium, agents
+
+
+@pytest.mark.parametrize("name, personality", [
+    ("static-five", "px4"), ("five-robots", "ardupilot"), ("three-ellipses", "px4"),
+    ("formation", "ardupilot")])
+def test_lockstep_services_equal_the_in_process_sampled_run(name, personality):
+    scenario = load_scenario(name, {"duration": 5.0, "coupling": "sampled",
+                                    "exchange_period": 0.05, "record_interval": 0.5})
+    _, plant, medium, agents = _swarm(scenario, personality)
+    trace = simulate(scenario)
+    assert medium.finished and all(a.done() for a in agents)
+    x = np.array([a.samples.x for a in agents]).transpose(1, 0, 2)
+    sigma = np.array([a.samples.sigma for a in agents]).T
+    assert x.shape == trace.x.shape
+    assert np.array_equal(x, trace.x) and np.array_equal(sigma, trace.sigma)
+    assert plant.tick == plant.ticks_total == 100
+
