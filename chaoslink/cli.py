@@ -101,11 +101,12 @@ def _parser() -> argparse.ArgumentParser:
     swarm.add_argument("--base-port", type=int, default=14560,
                        help="vehicle i listens on BASE + 10 i (default 14560)")
     swarm.add_argument("--medium-port", type=int, help="the channel emulator's port "
-                       "(default 14600, or above the vehicles' ports)")
+                       "(default BASE + 10 N: the slot above the N vehicles)")
     swarm.add_argument("--loss", type=float, default=0.0, help="medium: loss probability")
     swarm.add_argument("--latency", type=float, default=0.0,
                        help="medium: mean uplink delay (simulation time units)")
-    swarm.add_argument("--jitter", type=float, default=0.0, help="medium: delay std")
+    swarm.add_argument("--jitter", type=float, default=0.0,
+                       help="medium: std of that delay (simulation time units)")
     swarm.add_argument("--duplicate", type=float, default=0.0,
                        help="medium: duplication probability")
     swarm.add_argument("--out", type=Path, help="run directory (default runs/<scenario>-"

@@ -71,6 +71,7 @@ class LinkStats:
     uplink_duplicates: int = 0
     downlink_sent: int = 0
     downlink_lost: int = 0
+    downlink_duplicated: int = 0
     bad_values: int = 0
 
     def as_dict(self) -> dict:
@@ -273,6 +274,7 @@ class Medium:
             self.stats[i].downlink_sent += 1
             out.append(("agents", data, self.agent_peer.get(i)))
             if self.faults.any() and self._draw(tick, i, -2) < self.faults.duplicate:
+                self.stats[i].downlink_duplicated += 1
                 out.append(("agents", data, self.agent_peer.get(i)))
         if self.recorder is not None and tick % self.rec_ticks == 0:
             self.recorder.add(t, p.copy(), a.copy(), [s.as_dict() for s in self.stats])
@@ -350,7 +352,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="chaoslink channel emulator")
     parser.add_argument("--scenario", required=True)
     parser.add_argument("--overrides", default="{}")
-    parser.add_argument("--listen", default="udpin:127.0.0.1:14600",
+    parser.add_argument("--listen", default="udpin:127.0.0.1:14610",
                         help="where agents send CL_TX")
     parser.add_argument("--vehicle", action="append", default=[],
                         help="connection string of vehicle i (repeat); default: the SITL "

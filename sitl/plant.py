@@ -106,6 +106,7 @@ class Vehicle:
     setpoint: tuple | None = None   # (type_mask, position (2,), velocity (2,), accel (2,))
     setpoint_sim: float = -math.inf
     setpoint_tick: int | None = None
+    streamed: tuple | None = None   # the last setpoint received while not following
     stream_since: float | None = None
     stream_count: int = 0
     last_stream: float = -math.inf
@@ -148,8 +149,8 @@ class Plant:
         adapter = ADAPTERS[personality]
         self.vehicles = [Vehicle(i, Endpoint(i + 1, 1), adapter)
                          for i in range(scenario.n_agents)]
-        for vehicle in self.vehicles:
-            vehicle.mode = 0
+        for vehicle in self.vehicles:  # on the ground: PX4 in HOLD, ArduPilot in STABILIZE
+            vehicle.mode = adapter.hold_mode if personality == "px4" else 0
         self.next_heartbeat = clock_start
         self.form = self._formation_array()
         self.ticks_total = self.setup.n_steps // self.k_ex
@@ -259,6 +260,9 @@ class Plant:
                     not self._prestreamed(vehicle, now):
                 result = mavlink.MAV_RESULT_DENIED  # PX4: no offboard without a setpoint stream
             else:
+                if mode == vehicle.adapter.follow_mode and not vehicle.following:
+                    vehicle.setpoint = vehicle.streamed  # PX4: the stream; ArduPilot: hold
+                    vehicle.setpoint_sim = self.sim      # the timeout counts from here
                 vehicle.mode, vehicle.holding = mode, False
         elif c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval = int(cmd.param1), cmd.param2
@@ -292,8 +296,6 @@ class Plant:
             vehicle.stream_since, vehicle.stream_count = now, 0
         vehicle.last_stream = now
         vehicle.stream_count += 1
-        if not vehicle.following:
-            return
         mask = sp.type_mask
         position = None if mask & IGNORE_POSITION == IGNORE_POSITION else \
             np.array([sp.y, sp.x], dtype=float)   # NED north = z, east = y
@@ -301,6 +303,12 @@ class Plant:
             np.array([sp.vy, sp.vx], dtype=float)
         accel = None if mask & IGNORE_ACCEL == IGNORE_ACCEL else \
             np.array([sp.afy, sp.afx], dtype=float)
+        if not vehicle.following:
+            # PX4 flies the stream it already has when OFFBOARD starts; ArduPilot ignores
+            # setpoints outside GUIDED
+            vehicle.streamed = (mask, position, velocity, accel) if \
+                vehicle.adapter.prestream > 0 else None
+            return
         tick = round(sp.time_boot_ms / (self.period * 1e3)) - 1
         if self.lockstep and vehicle.setpoint_tick is not None and tick < vehicle.setpoint_tick:
             vehicle.endpoint.drops["stale_setpoint"] += 1
@@ -459,7 +467,8 @@ class Plant:
         if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
             sensors = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
                        | mavlink.MAV_SYS_STATUS_SENSOR_GPS)
-            return mavlink.MAVLink_sys_status_message(sensors, sensors, sensors, 100, 12600, -1,
+            health = sensors | mavlink.MAV_SYS_STATUS_GEOFENCE  # health bit: no fence breach
+            return mavlink.MAVLink_sys_status_message(sensors, sensors, health, 100, 12600, -1,
                                                       100, 0, 0, 0, 0, 0, 0)
         if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             landed = mavlink.MAV_LANDED_STATE_IN_AIR if vehicle.armed else \

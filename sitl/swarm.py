@@ -6,7 +6,7 @@ Theory of operation
 duplicate system ids or ports already taken, prints the connection table, starts
 
     plant    python -m sitl.plant     vehicle i on udpin:HOST:BASE+10i, sysid i+1
-    medium   python -m sitl.medium    agents on udpin:HOST:MEDIUM_PORT; udpout to each vehicle
+    medium   python -m sitl.medium    agents on udpin:HOST:BASE+10N; udpout to each vehicle
     agent i  python -m chaoslink.agent  udpout to vehicle i and to the medium
 
 and supervises them: the medium reports its progress on stdout; the run ends when
@@ -44,7 +44,6 @@ from sitl.plant import port_of
 
 HOST = "127.0.0.1"
 BASE_PORT = 14560       # vehicle i: BASE_PORT + 10 i (ArduPilot's SITL instance stride)
-MEDIUM_PORT = 14600     # default; moved above the vehicles' ports when they reach it
 GRACE = 5.0             # s a child gets to exit after SIGTERM
 RESERVED_SYSIDS = {250: "the channel emulator", 255: "ground stations"}
 
@@ -79,10 +78,8 @@ def plan(count: int, *, host: str = HOST, base_port: int = BASE_PORT,
     """Where every vehicle and the medium listen (not yet checked: see :func:`check`)."""
     ids = sysids if sysids is not None else [i + 1 for i in range(count)]
     vehicles = tuple(Slot(i, ids[i], port_of(base_port, i)) for i in range(count))
-    if medium_port is None:
-        medium_port = MEDIUM_PORT
-        while any(abs(s.port - medium_port) < 10 for s in vehicles):
-            medium_port += 10
+    if medium_port is None:  # the first slot above the vehicles (14610 for five)
+        medium_port = port_of(base_port, count)
     return Plan(host, vehicles, medium_port)
 
 

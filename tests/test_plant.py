@@ -184,3 +184,16 @@ def test_global_position_is_the_workspace_position_on_the_scenario_site():
     assert north == pytest.approx(z, abs=0.03) and east == pytest.approx(y, abs=0.03)
     assert (local.x, local.y) == pytest.approx((z, y), abs=1e-4)
     assert fix.relative_alt == round(plant.site.altitude * 1e3)
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_entering_the_follow_mode_flies_the_stream_on_px4_and_holds_on_ardupilot(personality):
+    plant = _plant(personality)
+    gcs = Gcs(plant)
+    gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, now=0.0)
+    t = _fly(gcs, 0.0, 1.2, north=1.0)
+    mode = plant.vehicles[0].adapter.set_mode()
+    assert gcs.command(mavlink.MAV_CMD_DO_SET_MODE, *mode, now=t) == ACCEPTED
+    gcs.tick(t + 0.3)  # no new setpoint yet, inside the timeout
+    assert not plant.vehicles[0].holding
+    assert (plant.v[0][1] > 0.3) == (personality == "px4")

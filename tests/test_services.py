@@ -4,9 +4,12 @@ The lockstep services must reproduce the in-process sampled run exactly (the one
 rule); the real-process version of this is tests/test_swarm.py.
 """
 
+import collections
+
 import numpy as np
 import pytest
 from bus import Bus
+from pymavlink.dialects.v20 import ardupilotmega
 
 from chaoslink.agent import Agent
 from chaoslink.runs import load_scenario
@@ -15,8 +18,9 @@ from sitl.medium import Medium
 from sitl.plant import Plant
 
 
-def _swarm(scenario, personality="px4"):
+def _swarm(scenario, personality="px4", tap=None):
     bus = Bus()
+    bus.tap = tap
     plant = Plant(scenario, personality=personality, clock_start=0.0)
     medium = Medium(scenario)
     agents = [Agent(scenario, i) for i in range(scenario.n_agents)]
@@ -46,3 +50,32 @@ def test_lockstep_services_equal_the_in_process_sampled_run(name, personality):
     assert np.array_equal(x, trace.x) and np.array_equal(sigma, trace.sigma)
     assert plant.tick == plant.ticks_total == 100
 
+
+
+@pytest.mark.parametrize("name", ["five-robots", "formation"])
+def test_stock_pymavlink_decodes_every_datagram_the_services_send(name):
+    """Every datagram of a run through the dialect mavutil switches to on MAVLink 2 frames
+    (ardupilotmega v2.0), strict: no robust parsing, any bad frame raises."""
+    scenario = load_scenario(name, {"duration": 2.0, "coupling": "sampled",
+                                    "exchange_period": 0.05})
+    kinds = collections.Counter()
+
+    def tap(src, dst, data):
+        parser = ardupilotmega.MAVLink(None)
+        messages = parser.parse_buffer(data)
+        assert messages and parser.buf_len() == 0
+        for m in messages:
+            assert m.get_type() != "BAD_DATA" and m.get_msgbuf() == m.get_msgbuf()
+            kinds[(src[0].rstrip("0123456789"), m.get_type())] += 1
+        return True
+
+    _swarm(scenario, tap=tap)
+    assert kinds[("agent", "DEBUG_FLOAT_ARRAY")] >= scenario.n_agents * 40
+    assert kinds[("medium", "DEBUG_FLOAT_ARRAY")] >= scenario.n_agents * 40
+    for kind in ("HEARTBEAT", "COMMAND_LONG", "SET_POSITION_TARGET_LOCAL_NED"):
+        assert kinds[("agent", kind)] > 0
+    for kind in ("HEARTBEAT", "COMMAND_ACK", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
+                 "SYS_STATUS", "EXTENDED_SYS_STATE"):  # HOME_POSITION: tests/test_interop.py
+        assert kinds[("plant", kind)] > 0
+    if name == "five-robots":
+        assert kinds[("plant", "OBSTACLE_DISTANCE")] > 0

@@ -1,0 +1,134 @@
+"""Peers nobody here wrote fly the SITL plant: MAVProxy, MAVSDK, stock pymavlink.
+
+Each test starts the plant on its own (``python -m sitl.plant --free-run``: real time
+from launch, as an autopilot's physics would run) on loopback ports of its own.
+"""
+
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from chaoslink import load
+from chaoslink.exchange import site_of
+from chaoslink.simulate import prepare
+from chaoslink.wire import to_global
+
+PORTS = iter(range(41000, 42000, 100))
+
+
+@pytest.fixture
+def plant():
+    """A free-running five-robots plant; yields its base port."""
+    base = next(PORTS)
+    process = subprocess.Popen([sys.executable, "-m", "sitl.plant", "--scenario", "five-robots",
+                                "--free-run", "--base-port", str(base)],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    time.sleep(1.5)  # bound its sockets
+    assert process.poll() is None, process.stderr.read().decode()
+    yield base
+    process.terminate()
+    _, stderr = process.communicate(timeout=10)
+    assert process.returncode == 0 and b"Traceback" not in stderr, stderr.decode()[-2000:]
+
+
+def _mavproxy() -> list[str]:
+    exe = Path(sys.executable).parent / "mavproxy.py"
+    if not exe.exists():
+        pytest.fail("MAVProxy is not installed: pip install --no-deps MAVProxy (README, tests)")
+    return [sys.executable, str(exe)]
+
+
+def test_mavproxy_headless_sees_and_arms_a_sitl_vehicle(plant, tmp_path):
+    output = tmp_path / "mavproxy.out"
+    with open(output, "wb") as sink:
+        proxy = subprocess.Popen([*_mavproxy(), f"--master=udpout:127.0.0.1:{plant}",
+                                  "--daemon", "--non-interactive", "--cmd=arm throttle"],
+                                 cwd=tmp_path, stdout=sink, stderr=subprocess.STDOUT,
+                                 stdin=subprocess.DEVNULL)
+        try:  # --daemon runs until stopped
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and b"ARMED" not in output.read_bytes():
+                time.sleep(0.2)
+            time.sleep(1.5)  # a few more heartbeats into its tlog
+        finally:
+            proxy.terminate()
+            proxy.wait(15)
+    text = output.read_text(errors="replace")
+    assert "Detected vehicle 1:1" in text and "online system 1" in text, text[-2000:]
+    assert "COMPONENT_ARM_DISARM: ACCEPTED" in text and "ARMED" in text
+    log = mavutil.mavlink_connection(str(tmp_path / "mav.tlog"))
+    beats = []
+    while (m := log.recv_match(type="HEARTBEAT")) is not None:
+        if m.get_srcSystem() == 1:
+            beats.append(m)
+    assert beats and beats[0].autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4
+    assert beats[-1].base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def test_mavsdk_discovers_reads_arms_and_flies_offboard(plant):
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.offboard import Offboard, VelocityNedYaw
+    from mavsdk.plugins.telemetry import Telemetry
+
+    scenario = load("five-robots")
+    home = prepare(scenario).initial.p[2]
+    lat, lon, _ = to_global(home[None, :], site_of(scenario))
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        sdk.add_any_connection(f"udpout://127.0.0.1:{plant + 20}")  # vehicle 2
+        system = sdk.first_autopilot(15.0)
+        assert system is not None and system.get_system_id() == 3
+        telemetry = Telemetry(system)
+        deadline = time.monotonic() + 10
+        while math.isnan(telemetry.position().latitude_deg) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        position = telemetry.position()
+        assert position.latitude_deg == pytest.approx(lat[0] / 1e7, abs=2e-7)
+        assert position.longitude_deg == pytest.approx(lon[0] / 1e7, abs=2e-7)
+        start = telemetry.position_velocity_ned().position
+        assert (start.north_m, start.east_m) == pytest.approx((home[1], home[0]), abs=0.01)
+        Action(system).arm()
+        offboard = Offboard(system)
+        offboard.set_velocity_ned(VelocityNedYaw(0.0, 2.0, 0.0, 90.0))
+        time.sleep(1.5)  # PX4 wants the setpoint stream before OFFBOARD; MAVSDK resends it
+        offboard.start()
+        time.sleep(3.0)
+        assert telemetry.armed() and offboard.is_active()
+        moved = telemetry.position_velocity_ned()
+        assert moved.position.east_m - start.east_m > 3.0  # it really flew east
+        assert abs(moved.position.north_m - start.north_m) < 0.05
+        assert moved.velocity.east_m_s == pytest.approx(2.0, abs=0.1)
+    finally:
+        sdk.destroy()
+
+
+def test_stock_pymavlink_decodes_every_message_the_plant_sends(plant):
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{plant}", source_system=255,
+                                     source_component=190)
+    gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID,
+                           0, 0, 0)
+    for msg_id in (mavutil.mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                   mavutil.mavlink.MAVLINK_MSG_ID_HOME_POSITION):
+        gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0, msg_id,
+                                  0, 0, 0, 0, 0, 0)
+    kinds, bad = set(), 0
+    deadline = time.monotonic() + 6
+    while time.monotonic() < deadline:
+        m = gcs.recv_match(blocking=True, timeout=0.5)
+        if m is None:
+            continue
+        if m.get_type() == "BAD_DATA":
+            bad += 1
+        else:
+            kinds.add(m.get_type())
+    gcs.close()
+    assert bad == 0
+    assert {"HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "ATTITUDE",
+            "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "OBSTACLE_DISTANCE", "COMMAND_ACK",
+            "AUTOPILOT_VERSION"} <= kinds

@@ -1,0 +1,215 @@
+"""`chaoslink swarm` with real processes over real UDP on loopback.
+
+The full default five-robots run is made once (about three minutes) and read back
+from its run directory: the invariant against the in-process sampled run, the
+paper's thresholds, the summary and the tlogs. The other runs are short.
+"""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from chaoslink import load
+from chaoslink.recording import read
+from chaoslink.runs import build_summary, load_scenario
+from chaoslink.simulate import simulate
+from sitl import swarm as sw
+
+CLI = [sys.executable, "-m", "chaoslink.cli"]
+# each test its own ports (CI may run several suites on one host: keep clear of 14560)
+PORTS = iter(range(24000, 40000, 500))
+
+
+def _swarm(*args, timeout=900):
+    return subprocess.run([*CLI, "swarm", *args, "--no-progress", "--base-port",
+                           str(next(PORTS))], capture_output=True, text=True, timeout=timeout, check=False)
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("swarm") / "five-robots"
+    result = _swarm("five-robots", "--out", str(out))
+    assert result.returncode == 0, result.stderr[-3000:]
+    return out, result
+
+
+@pytest.fixture(scope="module")
+def in_process():
+    base = load("five-robots")
+    return simulate(load_scenario("five-robots", sw.swarm_overrides(base, {}, None)))
+
+
+def test_lockstep_swarm_equals_the_in_process_sampled_run(full_run, in_process):
+    out, _ = full_run
+    samples = read(out / "five-robots.rrd").samples
+    trace = in_process
+    assert samples.x.shape == trace.x.shape
+    first = trace.t <= 50.0
+    for got, want in ((samples.x, trace.x), (samples.sigma, trace.sigma),
+                      (samples.p, trace.p), (samples.rho, trace.rho)):
+        assert np.max(np.abs(got[first] - want[first])) <= 1e-9
+        assert np.max(np.abs(got - want)) <= 1e-9  # and over the whole run
+    summary = json.loads((out / "summary.json").read_text())
+    expected = build_summary(trace)
+    assert summary["events"] == expected["events"] and len(expected["events"]) > 5
+    assert set(summary) - set(expected) == {"swarm"} and not set(expected) - set(summary)
+
+
+def test_five_robots_through_the_swarm_meets_the_papers_thresholds(full_run):
+    out, result = full_run
+    s = json.loads((out / "summary.json").read_text())
+    assert s["sync_time"] is not None and s["sync_time"] <= 150
+    (split,) = s["splits"]
+    assert split["groups"] == [[0, 1], [2, 3, 4]] and split["within_group_error"] < 0.1
+    assert s["resync_time"] is not None and s["resync_time"] < 790
+    assert s["sigma_rel_error_median_per_agent"][0] <= 0.01
+    assert s["event_recall"] >= 0.9 and s["event_false_max_per_agent"] <= 1
+    assert "progress" not in result.stdout and "sync time" in result.stdout
+    assert s["swarm"]["clock"] == "lockstep" and s["swarm"]["periods"] == 16001  # t = 0 … 800
+
+
+def test_one_recording_id_and_a_tlog_per_vehicle_link_that_pymavlink_reads(full_run):
+    out, _ = full_run
+    assert not (out / "parts").exists()
+    rec = read(out / "five-robots.rrd")
+    assert rec.info["backend"] == "swarm" and rec.samples.x.shape[1] == 5
+    for i in range(5):
+        log = mavutil.mavlink_connection(str(out / f"vehicle-{i}.tlog"))
+        kinds, stamps, sources = {}, [], set()
+        while (m := log.recv_match()) is not None:
+            kinds[m.get_type()] = kinds.get(m.get_type(), 0) + 1
+            stamps.append(m._timestamp)
+            sources.add((m.get_srcSystem(), m.get_srcComponent()))
+        assert kinds["HEARTBEAT"] >= 2 and kinds["LOCAL_POSITION_NED"] >= 1000
+        assert kinds["SET_POSITION_TARGET_LOCAL_NED"] >= 16000 and kinds["COMMAND_ACK"] >= 2
+        assert kinds.get("BAD_DATA", 0) == 0 and np.all(np.diff(stamps) >= 0)
+        assert sources == {(i + 1, 1), (i + 1, 191)}  # the vehicle and its agent
+    dump = subprocess.run([sys.executable, str(Path(sys.executable).parent / "mavlogdump.py"),
+                           "--types", "HEARTBEAT", str(out / "vehicle-0.tlog")],
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert dump.returncode == 0 and dump.stdout.count("HEARTBEAT") >= 2
+
+
+def test_faults_in_the_medium_do_not_stop_the_run_and_are_counted(tmp_path):
+    result = _swarm("static-five", "--duration", "20", "--loss", "0.1", "--jitter", "0.02",
+                    "--duplicate", "0.05", "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr[-3000:]
+    s = json.loads((tmp_path / "summary.json").read_text())
+    links = s["swarm"]["links"]
+    assert s["swarm"]["faults"]["loss"] == 0.1 and len(links) == 5
+    sent = sum(link["downlink_sent"] for link in links)
+    lost = sum(link["uplink_lost"] + link["downlink_lost"] for link in links)
+    assert sent == 5 * 401 and 0.05 * 2 * sent < lost < 0.15 * 2 * sent
+    assert sum(link["uplink_delayed"] for link in links) > 0
+    duplicated = sum(link["downlink_duplicated"] for link in links)
+    assert 0.02 * sent < duplicated < 0.08 * sent
+    assert np.all(np.isfinite(read(tmp_path / "static-five.rrd").samples.sigma))
+    assert "datagrams lost to emulated faults" in result.stdout
+
+
+def test_plan_refuses_duplicate_sysids_and_taken_ports():
+    with pytest.raises(sw.SwarmError, match="share system id 3"):
+        sw.check(sw.plan(4, base_port=31000, sysids=[1, 3, 3, 4]))
+    with pytest.raises(sw.SwarmError, match="reserved for the channel emulator"):
+        sw.check(sw.plan(2, base_port=31000, sysids=[1, 250]))
+    with pytest.raises(sw.SwarmError, match="both want UDP port 31020"):
+        sw.check(sw.plan(5, base_port=31000, medium_port=31020))
+    with pytest.raises(sw.SwarmError, match="outside 1024-65535"):
+        sw.check(sw.plan(5, base_port=65500))
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    try:
+        port = taken.getsockname()[1]
+        with pytest.raises(sw.SwarmError, match=f"port {port} .* already in use"):
+            sw.check(sw.plan(3, base_port=port - 10))
+    finally:
+        taken.close()
+    the_plan = sw.plan(5)
+    assert [s.port for s in the_plan.vehicles] == [14560, 14570, 14580, 14590, 14600]
+    assert the_plan.medium_port == 14610
+    row = the_plan.table()[2]
+    assert row["sysid"] == 3 and row["mavproxy"] == "mavproxy.py --master=udpout:127.0.0.1:14580"
+
+
+def test_the_cli_refuses_a_taken_port_before_starting_anything(tmp_path):
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    try:
+        port = taken.getsockname()[1]
+        out = subprocess.run([*CLI, "swarm", "static-five", "--no-progress", "--base-port",
+                              str(port - 20), "--out", str(tmp_path / "run")],
+                             capture_output=True, text=True, timeout=60, check=False)
+    finally:
+        taken.close()
+    assert out.returncode == 1 and "vehicle 2" in out.stderr and "already in use" in out.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                found.append(int(entry))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _start(tmp_path, *extra):
+    process = subprocess.Popen([*CLI, "swarm", "static-five", "--duration", "100000",
+                                "--base-port", str(next(PORTS)), "--out", str(tmp_path),
+                                "--no-progress", *extra],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        kids = _children(process.pid)
+        if len(kids) == 7 and (tmp_path / "parts" / "agent-4.rrd").exists():
+            time.sleep(3.0)  # running: past the handshake
+            return process, _children(process.pid)
+        time.sleep(0.2)
+    process.kill()
+    raise AssertionError("the swarm did not start")
+
+
+def _name_of(pid: int) -> str:
+    return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+
+
+def test_a_dead_child_stops_the_swarm_and_is_named(tmp_path):
+    process, kids = _start(tmp_path)
+    victim = next(k for k in kids if "--id 2" in _name_of(k))
+    os.kill(victim, signal.SIGKILL)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 1
+    assert f"agent 2 (pid {victim}) exited with code -9" in stderr
+    assert not any(_alive(k) for k in kids)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_sigterm_and_ctrl_c_stop_every_child(tmp_path, signum):
+    process, kids = _start(tmp_path)
+    process.send_signal(signum)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 128 + signum
+    assert f"stopped by {signal.Signals(signum).name}" in stderr
+    assert not any(_alive(k) for k in kids)
