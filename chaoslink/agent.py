@@ -24,11 +24,13 @@ real time a timer drives it and the last inputs are held.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import struct
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -45,6 +47,7 @@ from .wire import SECTORS, ranges_from_cm, sector_of_ray
 
 log = logging.getLogger("chaoslink.agent")
 RETRY = 0.25  # s between repeats of an unanswered command or message
+EPOCH_TICKS = 50  # real time: periods over which the plant's clock is still being locked to
 COMPANION = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 
 STATES = ("waiting", "configuring", "arming", "prestreaming", "moding", "flying", "done")
@@ -97,16 +100,28 @@ class Agent:
         self.next_retry = 0.0
         self.prestream_until: float | None = None
         self.started_wall: float | None = None
+        self.sent_at: dict[int, float] = {}   # real time: tick → when our sample left
+        self.latency: list[float] = []        # s from our sample out to r back, per period
+        self.missed = 0                       # periods whose r was not in when due
+        self.overruns = 0                     # periods computed later than one period late
+        self.missed_ticks: list[int] = []
+        self.grace = 0.5 * self.period / time_scale  # s a period waits for its r
+        self.late_ticks: list[int] = []
         self.samples = Samples()
+        # load the compiled kernel now, not in the first period (real time: 0.1-1 s late)
+        K.chaos_steps(self.prm, self.x.copy(), self.m.copy(), self.n.copy(), np.zeros(1), 1)
         self.detector = EventDetector(index, scenario.detector, scenario.record_interval)
         self.tlog = tlog
         self.part = part
+        if part is not None:
+            part.warm(0.0, self.x[0].copy(), 1.0, 0.0)
 
     # ------------------------------------------------------------------ service API
 
     def deadline(self) -> float:
         if self.state == "flying" and not self.lockstep and self.started_wall is not None:
-            return min(self.next_retry, self._wall_of(self.tick))
+            due = self._wall_of(self.tick)
+            return min(self.next_retry, due if self.tick in self.signal else due + self.grace)
         return self.next_retry
 
     def done(self) -> bool:
@@ -120,10 +135,15 @@ class Agent:
                 out.extend(self._from_vehicle(message, now))
         else:
             for message in self.medium_link.receive(data):
-                self._from_medium(message)
-        if self.state == "flying" and self.lockstep:
-            out.extend(self._lockstep(now))
+                self._from_medium(message, now)
+        if self.state == "flying":
+            out.extend(self._lockstep(now) if self.lockstep else self._realtime(now))
         return self._logged(out)
+
+    def idle(self) -> None:
+        """Everything due is sent: write out a batch of the recording now."""
+        if self.part is not None:
+            self.part.idle()
 
     def on_timer(self, now: float):
         out = []
@@ -147,6 +167,9 @@ class Agent:
             return self._advance_state(now)
         if kind == "LOCAL_POSITION_NED":
             tick = self._tick_of_ms(message.time_boot_ms)
+            if not self.lockstep and self.state == "flying" and message.time_boot_ms > 0 \
+                    and self.tick < EPOCH_TICKS:
+                self._lock_clock(now, message.time_boot_ms / 1e3)
             self.telemetry[tick] = ex.Telemetry(np.array([[message.y, message.x]]),
                                                 np.array([[message.vy, message.vx]]))
             if self.state == "configuring":
@@ -175,9 +198,17 @@ class Agent:
             self.state = "flying"
             log.info("agent %d: vehicle %d follows setpoints (%s)", self.i, self.sysid,
                      self.adapter.name)
-            self.started_wall = now
-            return [self._tx(0)]
+            if self.lockstep:
+                self.started_wall = now
+            return [self._tx(0, now)]  # real time: the clock starts with the plant's
         return []
+
+    def _lock_clock(self, now: float, sim: float) -> None:
+        """Run the periods on the plant's clock: every agent of a swarm then ticks at the
+        same instants. The earliest estimate is the one with the least transport delay."""
+        epoch = now - sim / self.time_scale
+        if self.started_wall is None or epoch < self.started_wall:
+            self.started_wall = epoch
 
     def _configure(self):
         out = [self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
@@ -242,7 +273,7 @@ class Agent:
 
     # ------------------------------------------------------------------ chaos link
 
-    def _from_medium(self, message) -> None:
+    def _from_medium(self, message, now: float) -> None:
         if not is_chaos(message, RX) or int(message.array_id) != self.i:
             return
         if not finite_values(message, 1 + 2 * self.sc.n_agents):
@@ -256,9 +287,13 @@ class Agent:
             bearings = np.zeros((count, count))
             bearings[self.i] = np.array(message.data[1 + count:1 + 2 * count], dtype=float)
             relay = ex.Relay(sigma, bearings)
+        if tick in self.sent_at:
+            self.latency.append(now - self.sent_at.pop(tick))
         self.signal[tick] = (float(message.data[0]), relay)
 
-    def _tx(self, tick: int):
+    def _tx(self, tick: int, now: float | None = None):
+        if now is not None and not self.lockstep and tick > 0:  # 0: before the clock starts
+            self.sent_at[tick] = now
         h, sigma = ex.transmit(self.x, self.m, self.n, self.sc)
         self.last_tx = self.medium_link.encode(chaos_tx(self.i, tick * self.period, h[0],
                                                         sigma[0]))
@@ -282,17 +317,34 @@ class Agent:
 
     def _realtime(self, now: float):
         out = []
-        while self.state == "flying" and now >= self._wall_of(self.tick):
+        while self.state == "flying" and self.started_wall is not None and \
+                now >= self._wall_of(self.tick):
             k = self.tick
+            if k not in self.signal and now < self._wall_of(k) + self.grace:
+                break  # r for this period may still come: wait for it, up to the grace
+            if now > self._wall_of(k + 1):
+                self.overruns += 1
+                self.late_ticks.append(k)
             telem = self.telemetry[max(self.telemetry)] if self.telemetry else \
                 ex.Telemetry(np.zeros((1, 2)), np.zeros((1, 2)))
             scan = self.scans[max(self.scans)] if self.scans else None
-            signal = self.signal[max(self.signal)] if self.signal else (0.0, None)
+            if k not in self.signal:
+                self.missed += 1  # zero-order hold: the latest r we have
+                self.missed_ticks.append(k)
+            signal = self.signal[k] if k in self.signal else \
+                self.signal[max(self.signal)] if self.signal else (0.0, None)
             out.extend(self._period(k, telem, scan if self.scan_ticks and
-                                    k % self.scan_ticks == 0 else None, signal))
+                                    k % self.scan_ticks == 0 else None, signal, now))
         return out
 
-    def _period(self, k: int, telem: ex.Telemetry, ranges, signal):
+    def stats(self) -> dict:
+        """Real-time figures of this agent's chaos link (lockstep: none)."""
+        lat = np.array(self.latency)
+        return {"periods": self.tick, "missed": self.missed, "overruns": self.overruns,
+                "replies": len(lat), "latency_s": lat.round(7).tolist(),
+                "missed_ticks": self.missed_ticks[:100], "late_ticks": self.late_ticks[:100]}
+
+    def _period(self, k: int, telem: ex.Telemetry, ranges, signal, now: float | None = None):
         """Command, integrate, record, transmit: one exchange period from t_k."""
         t = k * self.period
         r, relay = signal
@@ -308,14 +360,15 @@ class Agent:
         if k % self.rec_ticks == 0:
             self._record(t, r_held)
         for store in (self.telemetry, self.scans, self.signal):
-            for old in [key for key in store if key < k]:
+            latest = max(store) if store else None  # kept: what a hold falls back on
+            for old in [key for key in store if key < k and key != latest]:
                 del store[old]
         if k >= self.ticks_total:
             self.state = "done"
             return out
         K.chaos_steps(self.prm, self.x, self.m, self.n, r_held, self.k_ex)
         self.tick = k + 1
-        out.append(self._tx(self.tick))
+        out.append(self._tx(self.tick, now))
         return out
 
     def _record(self, t: float, r: np.ndarray) -> None:
@@ -375,6 +428,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--record")
     parser.add_argument("--recording-id", default="")
     parser.add_argument("--tlog")
+    parser.add_argument("--stats", help="write real-time figures (latency, missed) as JSON")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format=f"agent {args.id} %(levelname)s %(message)s")
     scenario = load_scenario(args.scenario, json.loads(args.overrides))
@@ -390,12 +444,16 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
     signal.signal(signal.SIGINT, lambda *_: stopping.append(True))
     try:
+        gc.collect()
+        gc.freeze()  # the set-up's objects out of the collector's way: no long pauses mid-run
         serve(agent, transports, stop=lambda: bool(stopping))
     finally:
         if part is not None:
             part.close()
         if tlog is not None:
             tlog.close()
+        if args.stats:
+            Path(args.stats).write_text(json.dumps(agent.stats()), encoding="utf-8")
     return 0 if agent.done() else 3
 
 

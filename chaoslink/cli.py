@@ -90,7 +90,7 @@ def _parser() -> argparse.ArgumentParser:
     swarm.add_argument("--duration", type=float, help="simulated time units (default: the "
                        "scenario's)")
     swarm.add_argument("--exchange-period", type=float,
-                       help="period of the H/r exchange (default 0.05 unless the scenario "
+                       help="period of the H/r exchange (default 0.02 unless the scenario "
                             "sets one)")
     swarm.add_argument("--realtime", action="store_true",
                        help="follow the wall clock instead of lockstep")

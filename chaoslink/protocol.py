@@ -4,9 +4,9 @@ Bytes in, messages out; messages in, bytes out — no socket here (the services 
 the agent's transport own those). pymavlink's quirks are wrapped once:
 
 * its parser is a byte stream, so a truncated datagram would swallow the start of the
-  next one: every datagram gets a fresh parser and is decoded on its own;
-* ``parse_buffer`` returns None for "nothing yet" and, with robust parsing, bad-data
-  objects instead of raising: both become counted drops by reason;
+  next one: every datagram is cut into frames by their length fields and each frame
+  decoded on its own with ``MAVLink.decode`` (which checks length, CRC and signature);
+* what ``decode`` rejects, and what is left over, becomes a counted drop by reason;
 * only ``send()`` advances the sequence number, and we never call ``send()``: each
   :class:`Endpoint` keeps the sequence of its own link.
 
@@ -34,8 +34,8 @@ MAX_DATAGRAM = 2048
 Message = mavlink.MAVLink_message
 
 
-def _reason(bad: mavlink.MAVLink_bad_data) -> str:
-    text = (bad.reason or "").lower()
+def _reason(text: str) -> str:
+    text = text.lower()
     if "crc" in text:
         return "bad_crc"
     if "unknown" in text and "id" in text:
@@ -62,31 +62,42 @@ class Endpoint:
     def __post_init__(self) -> None:
         self._encoder = mavlink.MAVLink(None, srcSystem=self.system_id,
                                         srcComponent=self.component_id)
+        self._decoder = mavlink.MAVLink(None, srcSystem=self.system_id,
+                                        srcComponent=self.component_id)
 
     def receive(self, datagram: bytes) -> list[Message]:
-        """Every message of one datagram; anything else is a counted drop."""
+        """Every message of one datagram; anything else is a counted drop.
+
+        The datagram is cut into frames by their length fields and each frame goes to
+        pymavlink's ``decode`` (header, length, CRC, signature checks) on its own: what
+        is cut short or corrupt never reaches into the next datagram.
+        """
         if len(datagram) > MAX_DATAGRAM:
             self.drops["oversized"] += 1
             return []
-        parser = mavlink.MAVLink(None, srcSystem=self.system_id, srcComponent=self.component_id)
-        parser.robust_parsing = True
-        try:
-            parsed = parser.parse_buffer(datagram) or []
-        except Exception:  # noqa: BLE001  pymavlink raises bare exceptions on some garbage
-            self.drops["malformed"] += 1
+        if not datagram:
+            self.drops["empty"] += 1
             return []
+        if datagram[0] not in (0xFD, 0xFE):
+            self.drops["garbage"] += 1  # bytes before the first start marker
+        frames, rest = split_frames(datagram)
         out = []
-        for item in parsed:
-            if isinstance(item, mavlink.MAVLink_unknown):  # an id outside common.xml
+        for frame in frames:
+            try:
+                message = self._decoder.decode(bytearray(frame))
+            except mavlink.MAVError as exc:
+                self.drops[_reason(str(exc))] += 1
+                continue
+            except Exception:  # noqa: BLE001  pymavlink raises bare errors on some payloads
+                self.drops["malformed"] += 1
+                continue
+            if isinstance(message, mavlink.MAVLink_unknown):  # an id outside common.xml
                 self.drops["unknown_id"] += 1
                 continue
-            if isinstance(item, mavlink.MAVLink_bad_data):
-                self.drops[_reason(item)] += 1
-                continue
-            if item.get_msgbuf()[:1] == b"\xfe":
+            if frame[0] == 0xFE:
                 self.mavlink1 += 1
-            out.append(item)
-        if parser.buf_len() > 0:
+            out.append(message)
+        if rest:
             self.drops["truncated"] += 1
         self.received += len(out)
         return out

@@ -266,6 +266,10 @@ class Part:
     Rows are buffered and sent as columns every ``batch`` rows (and on close), each
     batch flushed to disk, so a process that dies loses at most one batch. The
     launcher merges the parts into the run's recording (:func:`merge_parts`).
+
+    ``add`` only buffers: the service calls :meth:`idle` when it has sent what it had
+    to send (its timer), so building columns (milliseconds for a batch) never sits
+    between a datagram in and the answer out.
     """
 
     def __init__(self, path: str | Path, recording_id: str, *, batch: int = 50) -> None:
@@ -277,21 +281,43 @@ class Part:
 
     def add(self, t: float, *values: Any) -> None:
         self.rows.append((t, *values))
+        if len(self.rows) >= 4 * self.batch:  # no idle time at all: do not grow unbounded
+            self.flush()
+
+    def idle(self) -> None:
+        """Send a full batch, if there is one (between periods, off the critical path)."""
         if len(self.rows) >= self.batch:
             self.flush()
 
-    def flush(self) -> None:
+    def flush(self, *, wait: bool = False) -> None:
+        """Send the buffered rows; start writing them out (``wait``: until written).
+
+        Not waiting keeps a real-time loop on time: Rerun writes from its own thread."""
         if self.rows:
             columns = list(zip(*self.rows))
             self.rows = []
             self.emit(np.array(columns[0], dtype=float), *columns[1:])
-        self.rec.flush()
+        self.rec.flush(timeout_sec=1e38 if wait else 0.0)
+
+    def warm(self, *row: Any) -> None:
+        """Run one row through the logging path into a throwaway in-memory stream: the
+        first send costs 10-100 ms (lazy set-up in Rerun and Arrow), which a real-time
+        loop must not pay mid-run."""
+        real, self.rec = self.rec, rr.RecordingStream(APPLICATION_ID, recording_id="warm-up",
+                                                      send_properties=False)
+        try:
+            self.rec.memory_recording()
+            self.emit(np.array([row[0]], dtype=float), *([value] for value in row[1:]))
+            self.rec.flush()
+        finally:
+            self.rec.disconnect()
+            self.rec = real
 
     def emit(self, t: np.ndarray, *columns: tuple) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
     def close(self) -> None:
-        self.flush()
+        self.flush(wait=True)
         self.rec.disconnect()
 
 

@@ -208,6 +208,7 @@ class Service(Protocol):
     def on_timer(self, now: float) -> Outgoing: ...
     def deadline(self) -> float: ...
     def done(self) -> bool: ...
+    def idle(self) -> None: ...  # optional: called with nothing left to send
 
 
 def serve(service: Service, transports: dict[str, Transport], *,
@@ -217,6 +218,7 @@ def serve(service: Service, transports: dict[str, Transport], *,
     selector = selectors.DefaultSelector()
     for name, transport in transports.items():
         selector.register(transport.fileno(), selectors.EVENT_READ, name)
+    idle = getattr(service, "idle", None)
     try:
         while not service.done() and not stop():
             wait = max(0.0, min(service.deadline() - clock(), 0.5))
@@ -225,6 +227,8 @@ def serve(service: Service, transports: dict[str, Transport], *,
                 for data, peer in transports[link].read():
                     _send(transports, service.on_datagram(link, data, peer, clock()))
             _send(transports, service.on_timer(clock()))
+            if idle is not None:
+                idle()
     finally:
         selector.close()
 

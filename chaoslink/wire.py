@@ -21,11 +21,12 @@ origin (``[site] origin = [lat, lon, alt]``).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
-import pymap3d
+from pyproj import Transformer
 
 from .errors import ScenarioError
 
@@ -55,11 +56,20 @@ def f32(values: np.ndarray | float) -> np.ndarray:
     return np.asarray(values, dtype=np.float64).astype(np.float32).astype(np.float64)
 
 
+@functools.lru_cache(maxsize=64)
+def _topocentric(origin: tuple[float, float, float]) -> Transformer:
+    """WGS84 (lon, lat, h) ↔ local east-north-up around ``origin``, by PROJ."""
+    lat0, lon0, alt0 = origin
+    return Transformer.from_pipeline(
+        "+proj=pipeline +step +proj=cart +ellps=WGS84 "
+        f"+step +proj=topocentric +ellps=WGS84 +lat_0={lat0!r} +lon_0={lon0!r} +h_0={alt0!r}")
+
+
 def to_global(p: np.ndarray, site: Site) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(lat, lon) in 1e-7 degrees (int64 holding int32 values) and altitude in mm."""
-    lat0, lon0, alt0 = site.origin
-    lat, lon, alt = pymap3d.enu2geodetic(p[:, 0], p[:, 1], np.full(len(p), site.altitude),
-                                         lat0, lon0, alt0)
+    lon, lat, alt = _topocentric(tuple(map(float, site.origin))).transform(
+        np.asarray(p[:, 0], dtype=float), np.asarray(p[:, 1], dtype=float),
+        np.full(len(p), float(site.altitude)), direction="INVERSE")
     return (np.rint(np.asarray(lat) * 1e7).astype(np.int64),
             np.rint(np.asarray(lon) * 1e7).astype(np.int64),
             np.rint(np.asarray(alt) * 1e3).astype(np.int64))
@@ -68,9 +78,8 @@ def to_global(p: np.ndarray, site: Site) -> tuple[np.ndarray, np.ndarray, np.nda
 def from_global(lat_e7: np.ndarray, lon_e7: np.ndarray, alt_mm: np.ndarray,
                 site: Site) -> np.ndarray:
     """Local (y, z) = (east, north) from GLOBAL_POSITION_INT fields."""
-    lat0, lon0, alt0 = site.origin
-    east, north, _ = pymap3d.geodetic2enu(np.asarray(lat_e7) / 1e7, np.asarray(lon_e7) / 1e7,
-                                          np.asarray(alt_mm) / 1e3, lat0, lon0, alt0)
+    east, north, _ = _topocentric(tuple(map(float, site.origin))).transform(
+        np.asarray(lon_e7) / 1e7, np.asarray(lat_e7) / 1e7, np.asarray(alt_mm) / 1e3)
     return np.stack([np.asarray(east, dtype=float), np.asarray(north, dtype=float)], axis=-1)
 
 

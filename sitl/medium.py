@@ -25,6 +25,7 @@ discarded. Counts per link go to the recording (``channel/stats``) and the summa
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import math
@@ -115,14 +116,22 @@ class Medium:
         self.finished_at: float | None = None
         self.now = 0.0  # the service clock, as last passed in
         self.replies: dict[int, dict[int, bytes]] = {}
+        self.first_arrival: dict[int, float] = {}  # real time: tick → first sample's arrival
+        self.late_samples = 0      # samples that came after their period was relayed
+        self.held_periods = 0      # periods relayed with some agent's sample held
+        self._wait = 0.5 * self.period / self.time_scale  # s a period waits for stragglers
+        if self.recorder is not None:
+            n = self.count
+            self.recorder.warm(0.0, np.zeros((n, 2)), np.zeros((n, n)),
+                               [s.as_dict() for s in self.stats])
 
     # ------------------------------------------------------------------ service API
 
     def deadline(self) -> float:
         if self.finished:
             return (self.finished_at or 0.0) + LINGER
-        if not self.lockstep and self.started_wall is not None:
-            return min(self.next_hello, self.started_wall + self.tick * self.period / self.time_scale)
+        if not self.lockstep and self.first_arrival:
+            return min(self.next_hello, min(self.first_arrival.values()) + self._wait)
         return self.next_hello
 
     def done(self) -> bool:
@@ -134,14 +143,18 @@ class Medium:
         out = []
         if link == "agents":
             for message in self.agents_endpoint.receive(data):
-                out.extend(self._from_agent(message, peer))
+                out.extend(self._from_agent(message, peer, now))
         else:
             index = int(link.split("-")[1])
             for message in self.vehicle_endpoints[index].receive(data):
                 self._from_vehicle(index, message)
-        if self.lockstep:
-            out.extend(self._lockstep(now))
+        out.extend(self._lockstep(now) if self.lockstep else self._realtime(now))
         return out
+
+    def idle(self) -> None:
+        """Everything due is sent: write out a batch of the recording now."""
+        if self.recorder is not None:
+            self.recorder.idle()
 
     def on_timer(self, now: float):
         self.now = now
@@ -159,7 +172,7 @@ class Medium:
 
     # ------------------------------------------------------------------ in
 
-    def _from_agent(self, message, peer):
+    def _from_agent(self, message, peer, now: float):
         if not is_chaos(message, TX):
             return []
         agent = int(message.array_id)
@@ -179,6 +192,11 @@ class Medium:
             return []
         self.seen.add(key)
         self.stats[agent].uplink_received += 1
+        if not self.lockstep:
+            if tick < self.tick:
+                self.late_samples += 1
+            else:
+                self.first_arrival.setdefault(tick, now)
         self.h[key] = (float(message.data[0]), float(message.data[1]))
         self.latest_h[agent] = (tick, float(message.data[0]), float(message.data[1]))
         return []
@@ -224,17 +242,38 @@ class Medium:
         return out
 
     def _realtime(self, now: float):
-        if self.started_wall is None:
-            if len(self.latest_h) == self.count and len(self.latest_position) == self.count:
-                self.started_wall = now
-            return []
+        """A period is relayed as soon as every agent's sample for it is in, or half a
+        period after the first one came (the missing ones held: zero-order hold).
+
+        The agents run on one clock (the plant's), send their sample for period k a
+        full period before they need r for it, and so get it back in time unless the
+        path is slower than that: no clock of its own here, no waiting on a slow one.
+        """
         out = []
-        while not self.finished and now >= self.started_wall + self.tick * self.period / self.time_scale:
+        while not self.finished and self.first_arrival:
+            k = min(self.first_arrival)
+            complete = all((i, k) in self.h for i in range(self.count))
+            if not complete and (k == 0 or now < self.first_arrival[k] + self._wait):
+                break  # period 0 waits for every agent: the start of the run
+            del self.first_arrival[k]
+            if k < self.tick:
+                continue
+            if not complete:
+                self.held_periods += 1
+            h, sigma = np.empty(self.count), np.empty(self.count)
+            for i in range(self.count):
+                sample = self.h.get((i, k))
+                if sample is None:  # hold this agent's latest sample before k
+                    older = [t for (j, t) in self.h if j == i and t < k]
+                    sample = self.h[(i, max(older))] if older else (0.0, 1.0)
+                h[i], sigma[i] = sample
+            if len(self.latest_position) < self.count:
+                continue  # no fix from some vehicle yet: nothing to compute r from
             p = self._local([self.latest_position[i] for i in range(self.count)])
-            h = np.array([self.latest_h[i][1] for i in range(self.count)])
-            sigma = np.array([self.latest_h[i][2] for i in range(self.count)])
-            out.extend(self._exchange(self.tick, p, h, sigma))
-            self.tick += 1
+            out.extend(self._exchange(k, p, h, sigma))
+            for i in range(self.count):
+                self.h.pop((i, k - 64), None)
+            self.tick = k + 1
             if self.tick > self.ticks_total:
                 self.finished, self.finished_at = True, self.now
         return out
@@ -337,8 +376,11 @@ class Medium:
         for endpoint in self.vehicle_endpoints:
             for reason, count in endpoint.drops.items():
                 drops[reason] = drops.get(reason, 0) + count
-        return {"links": [s.as_dict() for s in self.stats], "drops": drops,
-                "ticks": self.tick, "faults": vars(self.faults)}
+        out = {"links": [s.as_dict() for s in self.stats], "drops": drops,
+               "ticks": self.tick, "faults": vars(self.faults)}
+        if not self.lockstep:
+            out["late_samples"], out["held_periods"] = self.late_samples, self.held_periods
+        return out
 
 
 # --------------------------------------------------------------------------- the process
@@ -396,6 +438,8 @@ def main(argv: list[str] | None = None) -> int:
         return bool(stopping)
 
     try:
+        gc.collect()
+        gc.freeze()  # the set-up's objects out of the collector's way: no long pauses mid-run
         serve(medium, transports, stop=stop)
     finally:
         if recorder is not None:

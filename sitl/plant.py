@@ -34,6 +34,7 @@ time with time stamp 0, as an autopilot's does while it waits on the ground. Wit
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import math
@@ -140,6 +141,7 @@ class Plant:
         self.started = False
         self.wall_start: float | None = None
         self.sim = 0.0
+        self.steps = 0  # real time: dt steps since the clock started
         self.done_flag = False
         self.recorder = recorder
         self.last_recorded = -math.inf
@@ -153,6 +155,13 @@ class Plant:
             vehicle.mode = adapter.hold_mode if personality == "px4" else 0
         self.next_heartbeat = clock_start
         self.form = self._formation_array()
+        if recorder is not None:
+            recorder.warm(0.0, self.p.copy(), ex.leader_of(scenario, 0.0))
+        if self.kind != "static":  # load the compiled plant step now, not in the first period
+            from chaoslink import kernel as K
+
+            K.plant_steps(scenario.dt, K.LEADER, self.p[:1].copy(), self.v[:1].copy(),
+                          np.zeros((1, 2)), 0.0, 1, self.form[:1])
         self.ticks_total = self.setup.n_steps // self.k_ex
         if free_run:  # a plant on its own (a ground station flies it): physics from launch
             if lockstep:
@@ -199,6 +208,11 @@ class Plant:
                         out.append(self._send(vehicle, self._message(vehicle, msg_id), peer))
                 streams.once.clear()
         return out
+
+    def idle(self) -> None:
+        """Everything due is sent: write out a batch of the recording now."""
+        if self.recorder is not None:
+            self.recorder.idle()
 
     def on_timer(self, now: float):
         out = []
@@ -348,12 +362,12 @@ class Plant:
     def _advance_realtime(self, now: float):
         out = []
         target = (now - self.wall_start) * self.time_scale
-        while self.sim + self.sc.dt <= target + 1e-12:
+        while (self.steps + 1) * self.sc.dt <= target + 1e-12:
             self._step(self.sim, 1)
-            self.sim += self.sc.dt
-            step = int(round(self.sim / self.sc.dt))
-            if step % self.k_ex == 0:
-                self._record(self.sim)
+            self.steps += 1
+            self.sim = self.steps * self.sc.dt   # counted, not summed: no drift
+            if self.steps % self.k_ex == 0 and self.steps <= self.setup.n_steps:
+                self._record(self.sim)   # the run's samples; the physics goes on after
             out.extend(self._streams(now))
         return out
 
@@ -558,6 +572,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
     signal.signal(signal.SIGINT, lambda *_: stopping.append(True))
     try:
+        gc.collect()
+        gc.freeze()  # the set-up's objects out of the collector's way: no long pauses mid-run
         serve(plant, transports, stop=lambda: bool(stopping))
     finally:
         if recorder is not None:

@@ -165,12 +165,16 @@ class Result:
     children: list[Child] = field(default_factory=list)
 
 
+EXCHANGE_PERIOD = 0.02  # 50 Hz: five-robots keeps its event recall (0.05 lost 3 of 10)
+
+
 def swarm_overrides(scenario, overrides: dict, exchange_period: float | None) -> dict:
-    """The swarm exchanges r every period: sampled coupling, 0.05 unless told."""
+    """The swarm exchanges r every period: sampled coupling, EXCHANGE_PERIOD unless told
+    (or unless the scenario is sampled already)."""
     out = dict(overrides)
     if scenario.coupling != "sampled" or exchange_period is not None:
         out["coupling"] = "sampled"
-        out["exchange_period"] = exchange_period or 0.05
+        out["exchange_period"] = exchange_period or EXCHANGE_PERIOD
     return out
 
 
@@ -219,7 +223,8 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
             "--vehicle", f"udpout:{host}:{s.port}",
             "--medium", f"udpout:{host}:{the_plan.medium_port}",
             "--record", str(parts / f"agent-{s.index}.rrd"),
-            "--tlog", str(out / f"vehicle-{s.index}.tlog")], logs / f"agent-{s.index}.log"))
+            "--tlog", str(out / f"vehicle-{s.index}.tlog"),
+            "--stats", str(parts / f"agent-{s.index}.json")], logs / f"agent-{s.index}.log"))
     started = time.monotonic()
     supervisor = _Supervisor(children, options.stall_timeout, progress)
     supervisor.run()
@@ -364,6 +369,22 @@ def _tail(path: Path, lines: int = 8) -> str:
 # --------------------------------------------------------------------------- the run directory
 
 
+def realtime_figures(agents: list[dict], channel: dict) -> dict:
+    """Latency agent → medium → agent over every period of every agent, and deadlines."""
+    import numpy as np
+
+    latency = np.concatenate([np.asarray(a["latency_s"], dtype=float) for a in agents]) \
+        if agents else np.zeros(0)
+    ms = (lambda q: round(float(np.percentile(latency, q)) * 1e3, 3)) if latency.size else \
+        (lambda q: None)
+    return {"latency_ms_p50": ms(50), "latency_ms_p99": ms(99), "latency_ms_max": ms(100),
+            "replies": int(latency.size), "periods": sum(a["periods"] for a in agents),
+            "missed_deadlines": sum(a["missed"] for a in agents),
+            "overruns": sum(a["overruns"] for a in agents),
+            "late_samples": channel.get("late_samples", 0),
+            "held_periods": channel.get("held_periods", 0)}
+
+
 def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_id: str,
              options: Options, the_plan: Plan, children: list[Child], wall: float) -> Result:
     from chaoslink import __version__
@@ -373,7 +394,7 @@ def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_
 
     rrd = out / f"{scenario.name}.rrd"
     clock = "realtime" if options.realtime else "lockstep"
-    info = RunInfo(scenario.name, source_text(scenario_arg), overrides, "swarm", __version__,
+    info = RunInfo(scenario.name, source_text(scenario_arg), overrides, clock, __version__,
                    wall)
     parts = sorted((out / "parts").glob("*.rrd"))
     unreadable = merge_parts(rrd, recording_id, scenario, parts, info, clock=clock,
@@ -392,6 +413,10 @@ def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_
         "medium_port": the_plan.medium_port,
         "tlogs": sorted(p.name for p in out.glob("*.tlog")),
     }
+    if options.realtime:
+        summary["swarm"]["realtime"] = realtime_figures(
+            [json.loads(p.read_text(encoding="utf-8"))
+             for p in sorted((out / "parts").glob("agent-*.json"))], channel)
     (out / SUMMARY).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     if not options.keep_parts:
         shutil.rmtree(out / "parts", ignore_errors=True)

@@ -5,6 +5,7 @@ from launch, as an autopilot's physics would run) on loopback ports of its own.
 """
 
 import math
+import socket
 import subprocess
 import sys
 import time
@@ -28,12 +29,25 @@ def plant():
     process = subprocess.Popen([sys.executable, "-m", "sitl.plant", "--scenario", "five-robots",
                                 "--free-run", "--base-port", str(base)],
                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    time.sleep(1.5)  # bound its sockets
-    assert process.poll() is None, process.stderr.read().decode()
+    deadline = time.monotonic() + 60
+    while _free(base + 40) and time.monotonic() < deadline:  # the last vehicle's port bound
+        assert process.poll() is None, process.stderr.read().decode()
+        time.sleep(0.1)
     yield base
     process.terminate()
     _, stderr = process.communicate(timeout=10)
     assert process.returncode == 0 and b"Traceback" not in stderr, stderr.decode()[-2000:]
+
+
+def _free(port: int) -> bool:
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.bind(("127.0.0.1", port))
+        return True
+    except OSError:
+        return False
+    finally:
+        probe.close()
 
 
 def _mavproxy() -> list[str]:
@@ -66,6 +80,7 @@ def test_mavproxy_headless_sees_and_arms_a_sitl_vehicle(plant, tmp_path):
     while (m := log.recv_match(type="HEARTBEAT")) is not None:
         if m.get_srcSystem() == 1:
             beats.append(m)
+    log.close()
     assert beats and beats[0].autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4
     assert beats[-1].base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
@@ -118,8 +133,12 @@ def test_stock_pymavlink_decodes_every_message_the_plant_sends(plant):
         gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0, msg_id,
                                   0, 0, 0, 0, 0, 0)
     kinds, bad = set(), 0
-    deadline = time.monotonic() + 6
+    deadline, beat = time.monotonic() + 6, time.monotonic()
     while time.monotonic() < deadline:
+        if time.monotonic() > beat + 1.0:  # a ground station's 1 Hz heartbeat
+            beat = time.monotonic()
+            gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS,
+                                   mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         m = gcs.recv_match(blocking=True, timeout=0.5)
         if m is None:
             continue

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pymavlink import mavutil
+from rerun.chunk import RrdReader
 
 from chaoslink import load
 from chaoslink.recording import read
@@ -74,14 +75,18 @@ def test_five_robots_through_the_swarm_meets_the_papers_thresholds(full_run):
     assert s["sigma_rel_error_median_per_agent"][0] <= 0.01
     assert s["event_recall"] >= 0.9 and s["event_false_max_per_agent"] <= 1
     assert "progress" not in result.stdout and "sync time" in result.stdout
-    assert s["swarm"]["clock"] == "lockstep" and s["swarm"]["periods"] == 16001  # t = 0 … 800
+    assert s["mode"] == s["swarm"]["clock"] == "lockstep"
+    assert s["swarm"]["periods"] == 40001  # t = 0 … 800 every 0.02
 
 
 def test_one_recording_id_and_a_tlog_per_vehicle_link_that_pymavlink_reads(full_run):
     out, _ = full_run
     assert not (out / "parts").exists()
     rec = read(out / "five-robots.rrd")
-    assert rec.info["backend"] == "swarm" and rec.samples.x.shape[1] == 5
+    stores = RrdReader(str(out / "five-robots.rrd")).recordings()
+    assert [s.recording_id for s in stores] == [rec.recording_id]  # one recording, one id
+    assert rec.properties["mode"] == "lockstep" and rec.properties["backend"] == "swarm"
+    assert rec.samples.x.shape[1] == 5
     for i in range(5):
         log = mavutil.mavlink_connection(str(out / f"vehicle-{i}.tlog"))
         kinds, stamps, sources = {}, [], set()
@@ -89,8 +94,9 @@ def test_one_recording_id_and_a_tlog_per_vehicle_link_that_pymavlink_reads(full_
             kinds[m.get_type()] = kinds.get(m.get_type(), 0) + 1
             stamps.append(m._timestamp)
             sources.add((m.get_srcSystem(), m.get_srcComponent()))
+        log.close()
         assert kinds["HEARTBEAT"] >= 2 and kinds["LOCAL_POSITION_NED"] >= 1000
-        assert kinds["SET_POSITION_TARGET_LOCAL_NED"] >= 16000 and kinds["COMMAND_ACK"] >= 2
+        assert kinds["SET_POSITION_TARGET_LOCAL_NED"] >= 40000 and kinds["COMMAND_ACK"] >= 2
         assert kinds.get("BAD_DATA", 0) == 0 and np.all(np.diff(stamps) >= 0)
         assert sources == {(i + 1, 1), (i + 1, 191)}  # the vehicle and its agent
     dump = subprocess.run([sys.executable, str(Path(sys.executable).parent / "mavlogdump.py"),
@@ -100,7 +106,8 @@ def test_one_recording_id_and_a_tlog_per_vehicle_link_that_pymavlink_reads(full_
 
 
 def test_faults_in_the_medium_do_not_stop_the_run_and_are_counted(tmp_path):
-    result = _swarm("static-five", "--duration", "20", "--loss", "0.1", "--jitter", "0.02",
+    result = _swarm("static-five", "--duration", "20", "--exchange-period", "0.05",
+                    "--loss", "0.1", "--jitter", "0.02",
                     "--duplicate", "0.05", "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr[-3000:]
     s = json.loads((tmp_path / "summary.json").read_text())
@@ -213,3 +220,20 @@ def test_sigterm_and_ctrl_c_stop_every_child(tmp_path, signum):
     assert process.returncode == 128 + signum
     assert f"stopped by {signal.Signals(signum).name}" in stderr
     assert not any(_alive(k) for k in kids)
+
+
+def test_realtime_swarm_follows_the_wall_clock_and_reports_its_deadlines(tmp_path):
+    """static-five at 4 simulation units per second: 20 units in about 5 s of flight."""
+    result = _swarm("static-five", "--realtime", "--time-scale", "4", "--duration", "20",
+                    "--exchange-period", "0.05", "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr[-3000:]
+    s = json.loads((tmp_path / "summary.json").read_text())
+    rt = s["swarm"]["realtime"]
+    assert s["mode"] == "realtime" and s["swarm"]["time_scale"] == 4.0
+    assert rt["periods"] == 5 * 400 and rt["replies"] >= 0.95 * rt["periods"]
+    assert 0 < rt["latency_ms_p50"] < 12.5  # well inside the 12.5 ms a period lasts here
+    assert rt["missed_deadlines"] <= 0.02 * rt["periods"]
+    samples = read(tmp_path / "static-five.rrd").samples
+    assert samples.sigma.shape == (201, 5) and np.all(np.isfinite(samples.sigma))
+    # the same estimator as lockstep: σ heads for 32 = 1/Σ_j A_ij in both
+    assert np.all(np.abs(samples.sigma[-1] - 32.0) < 0.5 * 32.0)

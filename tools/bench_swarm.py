@@ -1,0 +1,278 @@
+"""Benchmark of the SITL swarm, side by side with its baseline in one run.
+
+    python tools/bench_swarm.py [--sizes 5 20] [--periods 600] [--repeats 3]
+                                [--realtime 20@100 5@100 20@20] [--realtime-duration 30]
+
+1. Lockstep periods per second of ``chaoslink swarm`` (plant, channel emulator and one
+   agent per vehicle, each its own process, real UDP on loopback) for a static ring of
+   N vehicles, measured from the emulator's progress after the start-up handshake.
+2. The limit on this machine: the same processes and the same message pattern per
+   period — LOCAL_POSITION_NED plant → agent, GLOBAL_POSITION_INT plant → emulator,
+   DEBUG_FLOAT_ARRAY agent → emulator → agent, SET_POSITION_TARGET_LOCAL_NED agent →
+   plant, each encoded and decoded with pymavlink — with blocking sockets and no
+   dynamics, no estimator, no recording, no logs.
+3. Real time: N vehicles at an exchange rate (100 Hz: exchange period = dt = 0.01, time
+   scale 1): agent → emulator → agent latency p50/p99 over every period of every agent,
+   and the periods whose r was not in by its deadline (half a period of grace).
+
+Medians over ``--repeats`` for 1 and 2 (interleaved, so a noisy neighbour hits both).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import selectors
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HOST = "127.0.0.1"
+
+
+def ring_scenario(count: int, directory: Path) -> Path:
+    """A static ring of ``count`` nodes, spaced like static-five's pentagon."""
+    radius = 8.0 * count / 5.0
+    positions = [[round(50 + radius * math.cos(2 * math.pi * i / count), 3),
+                  round(50 + radius * math.sin(2 * math.pi * i / count), 3)]
+                 for i in range(count)]
+    path = directory / f"ring-{count}.toml"
+    path.write_text(f"""version = 1
+name = "ring-{count}"
+description = "benchmark: {count} fixed nodes on a ring"
+duration = 200.0
+dt = 0.01
+seed = 1
+coupling = "continuous"
+record_interval = 0.1
+workspace = [0, 0, 100, 100]
+
+[oscillator]
+kind = "rossler"
+
+[estimator]
+gamma = 1.0
+nu = 0.5
+
+[channel]
+tau = 2.0
+
+[agents]
+positions = {json.dumps(positions)}
+x0 = "attractor"
+m0 = 32.0
+n0 = 1.0
+""", encoding="utf-8")
+    return path
+
+
+# --------------------------------------------------------------------------- 1. the swarm
+
+
+def swarm_rate(scenario: Path, periods: int, base_port: int, out: Path,
+               realtime: bool = False, duration: float | None = None,
+               exchange: float = 0.05) -> dict:
+    from sitl import swarm as sw
+
+    duration = duration if duration is not None else periods * exchange
+    overrides = {"duration": duration, "coupling": "sampled", "exchange_period": exchange}
+    marks: list[tuple[float, int]] = []
+    options = sw.Options(realtime=realtime, time_scale=1.0, base_port=base_port)
+    result = sw.run(str(scenario), overrides, out, options,
+                    progress=lambda tick, total: marks.append((time.perf_counter(), tick)))
+    steady = [(t, k) for t, k in marks if k >= 50]
+    (t0, k0), (t1, k1) = steady[0], steady[-1]
+    return {"periods_per_s": (k1 - k0) / (t1 - t0), "summary": result.summary}
+
+
+# --------------------------------------------------------------------------- 2. the limit
+
+
+def limit_rate(count: int, periods: int, base_port: int) -> float:
+    """Periods per second of the bare message pattern, in N + 2 processes."""
+    medium_port = base_port + 10 * count
+    common = [str(count), str(periods), str(base_port), str(medium_port)]
+    me = [sys.executable, __file__, "--role"]
+    plant = subprocess.Popen(me + ["plant", *common], stdout=subprocess.PIPE, text=True)
+    assert plant.stdout.readline().strip() == "ready"  # bound before anyone says hello
+    medium = subprocess.Popen(me + ["medium", *common], stdout=subprocess.PIPE, text=True)
+    assert medium.stdout.readline().strip() == "ready"
+    agents = [subprocess.Popen(me + [f"agent{i}", *common]) for i in range(count)]
+    try:
+        out, _ = plant.communicate(timeout=300)
+        for p in [medium, *agents]:
+            p.communicate(timeout=60)
+    finally:
+        for p in [plant, medium, *agents]:
+            if p.poll() is None:
+                p.kill()
+    return float(out.split()[-1])
+
+
+def _role(role: str, count: int, periods: int, base_port: int, medium_port: int) -> None:
+    from pymavlink.dialects.v20 import common as mavlink
+
+    def endpoint(sysid):
+        return mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
+
+    def decode(mav, data):
+        mav.buf, mav.buf_index = bytearray(), 0  # a fresh parse per datagram
+        return mav.parse_buffer(data) or []
+
+    zeros = [0.0] * 58
+    if role == "plant":
+        socks = [_bound(base_port + 10 * i) for i in range(count)]
+        mavs = [endpoint(i + 1) for i in range(count)]
+        agents, mediums = [None] * count, [None] * count
+        sel = selectors.DefaultSelector()
+        for i, s in enumerate(socks):
+            sel.register(s, selectors.EVENT_READ, i)
+        print("ready", flush=True)
+        while None in agents or None in mediums:  # hellos: who is who
+            for key, _ in sel.select():
+                data, addr = key.fileobj.recvfrom(2048)
+                for m in decode(mavs[key.data], data):
+                    (agents if m.get_srcComponent() == 191 else mediums)[key.data] = addr
+        started = None
+        for k in range(periods + 1):
+            if k == 50:
+                started = time.perf_counter()
+            for i in range(count):
+                socks[i].sendto(mavlink.MAVLink_local_position_ned_message(
+                    k * 50, 1.0, 2.0, -10.0, 0.0, 0.0, 0.0).pack(mavs[i]), agents[i])
+                socks[i].sendto(mavlink.MAVLink_global_position_int_message(
+                    k * 50, 350842000, -1066504000, 1510000, 10000, 0, 0, 0, 65535
+                ).pack(mavs[i]), mediums[i])
+            if k == periods:
+                break
+            got = 0
+            while got < count:
+                for key, _ in sel.select():
+                    data, _ = key.fileobj.recvfrom(2048)
+                    got += sum(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+                               for m in decode(mavs[key.data], data))
+        print((periods - 50) / (time.perf_counter() - started), flush=True)
+    elif role == "medium":
+        agents_sock = _bound(medium_port)
+        vehicle_socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(count)]
+        mav = endpoint(250)
+        sel = selectors.DefaultSelector()
+        sel.register(agents_sock, selectors.EVENT_READ, -1)
+        for i, s in enumerate(vehicle_socks):
+            s.bind((HOST, 0))
+            s.sendto(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav),
+                     (HOST, base_port + 10 * i))
+            sel.register(s, selectors.EVENT_READ, i)
+        print("ready", flush=True)
+        addr: dict[int, tuple] = {}
+        tx, fixes = {}, {}
+        for k in range(periods + 1):
+            while sum(1 for i in range(count) if (i, k) in tx) < count or \
+                    sum(1 for i in range(count) if (i, k) in fixes) < count:
+                for key, _ in sel.select():
+                    data, peer = key.fileobj.recvfrom(2048)
+                    for m in decode(mav, data):
+                        if key.data < 0:
+                            addr[m.array_id] = peer
+                            tx[(m.array_id, round(m.time_usec / 50_000))] = m.data[0]
+                        else:
+                            fixes[(key.data, round(m.time_boot_ms / 50))] = m.lat
+            for i in range(count):
+                agents_sock.sendto(mavlink.MAVLink_debug_float_array_message(
+                    k * 50_000, b"CL_RX", i, zeros).pack(mav), addr[i])
+    else:
+        i = int(role[5:])
+        mav = endpoint(i + 1)
+        mav.srcComponent = 191
+        vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        medium = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        vehicle.bind((HOST, 0))
+        medium.bind((HOST, 0))
+        vehicle_addr, medium_addr = (HOST, base_port + 10 * i), (HOST, medium_port)
+        vehicle.sendto(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3).pack(mav),
+                       vehicle_addr)
+        medium.sendto(mavlink.MAVLink_debug_float_array_message(0, b"CL_TX", i, zeros)
+                      .pack(mav), medium_addr)
+        sel = selectors.DefaultSelector()
+        sel.register(vehicle, selectors.EVENT_READ)
+        sel.register(medium, selectors.EVENT_READ)
+        telemetry, signal = set(), set()
+        for k in range(periods):
+            while k not in telemetry or k not in signal:
+                for key, _ in sel.select():
+                    data, _ = key.fileobj.recvfrom(2048)
+                    for m in decode(mav, data):
+                        if m.get_type() == "LOCAL_POSITION_NED":
+                            telemetry.add(round(m.time_boot_ms / 50))
+                        elif m.get_type() == "DEBUG_FLOAT_ARRAY":
+                            signal.add(round(m.time_usec / 50_000))
+            vehicle.sendto(mavlink.MAVLink_set_position_target_local_ned_message(
+                (k + 1) * 50, i + 1, 1, 1, 0b110000111111, 0, 0, 0, 0, 0, 0, 0.1, 0.2, 0,
+                0, 0).pack(mav), vehicle_addr)
+            medium.sendto(mavlink.MAVLink_debug_float_array_message(
+                (k + 1) * 50_000, b"CL_TX", i, zeros).pack(mav), medium_addr)
+
+
+def _bound(port: int) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind((HOST, port))
+    return s
+
+
+# --------------------------------------------------------------------------- main
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[5, 20])
+    parser.add_argument("--periods", type=int, default=600)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--realtime", nargs="+", default=["20@100", "5@100", "20@20"],
+                        metavar="N@HZ", help="real-time runs: N vehicles at HZ exchange")
+    parser.add_argument("--realtime-duration", type=float, default=30.0)
+    parser.add_argument("--skip-realtime", action="store_true")
+    parser.add_argument("--role", nargs=5, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.role:
+        role, *numbers = args.role
+        _role(role, *map(int, numbers))
+        return 0
+    work = Path(tempfile.mkdtemp(prefix="bench-swarm-"))
+    print(f"lockstep, {args.periods} exchange periods (0.05) per run, median of "
+          f"{args.repeats}; the limit: the same processes and messages, no dynamics")
+    print(f"{'N':>4} {'swarm periods/s':>16} {'limit periods/s':>16} {'ratio':>7}")
+    for count in args.sizes:
+        scenario = ring_scenario(count, work)
+        ours, limit = [], []
+        for r in range(args.repeats):
+            limit.append(limit_rate(count, args.periods, 45000))
+            ours.append(swarm_rate(scenario, args.periods, 34000, work / f"run-{count}-{r}")
+                        ["periods_per_s"])
+        a, b = statistics.median(ours), statistics.median(limit)
+        print(f"{count:>4} {a:>16.1f} {b:>16.1f} {a / b:>7.1%}", flush=True)
+    if not args.skip_realtime:
+        print(f"\nreal time (time scale 1, {args.realtime_duration:g} s each): "
+              "agent → medium → agent latency over every period of every agent; a missed "
+              "deadline is a period whose r was not in half a period after it was due")
+        print(f"{'N':>4} {'Hz':>5} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} "
+              f"{'missed':>14} {'overruns':>9} {'held':>6}")
+        for spec in args.realtime:
+            count, rate = (int(v) for v in spec.split("@"))
+            scenario = ring_scenario(count, work)
+            run = swarm_rate(scenario, 0, 34000, work / f"realtime-{spec}", realtime=True,
+                             duration=args.realtime_duration, exchange=1.0 / rate)
+            rt = run["summary"]["swarm"]["realtime"]
+            missed = f"{rt['missed_deadlines']}/{rt['periods']}"
+            print(f"{count:>4} {rate:>5} {rt['latency_ms_p50']:>8.2f} "
+                  f"{rt['latency_ms_p99']:>8.2f} {rt['latency_ms_max']:>8.2f} {missed:>14} "
+                  f"{rt['overruns']:>9} {rt['held_periods']:>6}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
