@@ -141,7 +141,11 @@ class Agent:
         return self._logged(out)
 
     def idle(self) -> None:
-        """Everything due is sent: write out a batch of the recording now."""
+        """Everything due is sent: write out the tlog (one write per wake-up, not one per
+        datagram: a killed agent loses nothing it has answered) and a batch of the
+        recording."""
+        if self.tlog is not None:
+            self.tlog.flush()
         if self.part is not None:
             self.part.idle()
 
@@ -294,6 +298,7 @@ class Agent:
     def _tx(self, tick: int, now: float | None = None):
         if now is not None and not self.lockstep and tick > 0:  # 0: before the clock starts
             self.sent_at[tick] = now
+            self.sent_at.pop(tick - 64, None)  # never answered: no longer waited for
         h, sigma = ex.transmit(self.x, self.m, self.n, self.sc)
         self.last_tx = self.medium_link.encode(chaos_tx(self.i, tick * self.period, h[0],
                                                         sigma[0]))
@@ -432,7 +437,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format=f"agent {args.id} %(levelname)s %(message)s")
     scenario = load_scenario(args.scenario, json.loads(args.overrides))
-    tlog = open(args.tlog, "ab", buffering=0) if args.tlog else None
+    tlog = open(args.tlog, "ab") if args.tlog else None  # noqa: SIM115  flushed in idle()
     part = AgentPart(args.record, args.recording_id, args.id) if args.record else None
     agent = Agent(scenario, args.id, lockstep=not args.realtime, time_scale=args.time_scale,
                   adapter=ADAPTERS[args.autopilot] if args.autopilot else None, tlog=tlog,

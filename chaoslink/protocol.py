@@ -22,6 +22,7 @@ between its ports; private dialects get dropped by routers):
 from __future__ import annotations
 
 import collections
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -148,7 +149,7 @@ def _name(message: Message) -> bytes:
 
 def finite_values(message: Message, count: int) -> bool:
     """The first ``count`` floats are all finite (bad values are dropped, not used)."""
-    return bool(np.all(np.isfinite(np.asarray(message.data[:count], dtype=float))))
+    return all(map(math.isfinite, message.data[:count]))
 
 
 def split_frames(buffer: bytes) -> tuple[list[bytes], bytes]:
@@ -156,6 +157,9 @@ def split_frames(buffer: bytes) -> tuple[list[bytes], bytes]:
 
     Bytes before a start marker are skipped; an incomplete frame stays in ``rest``.
     """
+    if buffer[:1] == b"\xfd" and len(buffer) >= 3 and \
+            len(buffer) == 12 + buffer[1] + (13 if buffer[2] & 0x01 else 0):
+        return [buffer], b""  # the usual datagram: exactly one MAVLink 2 frame
     frames, i = [], 0
     while True:
         starts = [k for k in (buffer.find(b"\xfd", i), buffer.find(b"\xfe", i)) if k >= 0]

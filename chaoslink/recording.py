@@ -329,14 +329,49 @@ class PlantPart(Part):
 
 
 class ChannelPart(Part):
-    """add(t, positions the medium used (N, 2), gains (N, N), link statistics dict)."""
+    """add(t, positions the medium used (N, 2), gains (N, N), link statistics dict).
+
+    Compact, because the medium writes it between periods: the gains as one N·N-wide
+    entity and each link statistic as one N-wide entity (``channel/raw/...``: a dozen
+    sends per batch instead of N² + 10 N). :func:`merge_parts` expands them into the
+    layout (``adjacency/<i>-<j>/true``, ``world/links``, ``channel/<i>/<stat>``...).
+    """
 
     def emit(self, t, p, gains, stats):
-        channel_columns(self.rec, t, np.array(p), np.array(gains))
-        for i, first in enumerate(stats[0]):  # stats: per row, one dict per agent link
-            for key in first:
-                _scalars(self.rec, f"channel/{i}/{key}", t,
-                         np.array([row[i][key] for row in stats], dtype=float))
+        gains = np.asarray(gains, dtype=np.float64)
+        _wide(self.rec, RAW_GAINS, t, gains.reshape(len(t), -1))
+        for key in stats[0][0]:  # stats: per row, one dict per agent link
+            _wide(self.rec, f"{RAW_STATS}/{key}", t,
+                  np.array([[link[key] for link in row] for row in stats], dtype=np.float64))
+
+
+RAW_GAINS, RAW_STATS = "channel/raw/gains", "channel/raw/stats"
+
+
+def _wide(rec: rr.RecordingStream, path: str, t: np.ndarray, values: np.ndarray) -> None:
+    """(T, K) values as K scalars per time (one send)."""
+    rec.send_columns(path, indexes=[_times(t)],
+                     columns=rr.Scalars.columns(scalars=values.reshape(-1))
+                     .partition([values.shape[1]] * len(t)))
+
+
+def _expand_channel(rec: rr.RecordingStream, columns: dict, samples: Samples) -> None:
+    """The medium's compact part as the layout entities (see :class:`ChannelPart`)."""
+    channel_columns(rec, samples.t, samples.p, samples.gains)
+    prefix = f"/{RAW_STATS}/"
+    for entity in sorted(e for e in columns if e.startswith(prefix)):
+        times, values = _wide_series(columns, entity)
+        for i in range(values.shape[1]):
+            _scalars(rec, f"channel/{i}/{entity[len(prefix):]}", times / 1e9, values[:, i])
+
+
+def _wide_series(columns: dict, entity: str) -> tuple[np.ndarray, np.ndarray]:
+    parts = columns[entity]
+    times = np.concatenate([p[0] for p in parts])
+    rows = [_flat_scalars(p[1]["Scalars:scalars"]).reshape(len(p[0]), -1) for p in parts]
+    values = np.concatenate(rows)
+    order = np.argsort(times, kind="stable")
+    return times[order], values[order]
 
 
 class AgentPart(Part):
@@ -371,7 +406,9 @@ def merge_parts(path: Path, recording_id: str, scenario: Any, parts: list[Path],
     truth = true_sigma(samples.gains)
     rec = open_run(path, recording_id, scenario, truth, info, **extra)
     static_world(rec, scenario)
-    rec.send_chunks(chunks)
+    rec.send_chunks([c for c in chunks if not _entity(c).startswith("/channel/raw/")])
+    if f"/{RAW_GAINS}" in columns:
+        _expand_channel(rec, columns, samples)
     derived_columns(rec, scenario, samples.t, samples.x, samples.sigma, samples.p)
     rec.flush()
     rec.disconnect()
@@ -420,7 +457,7 @@ def _columns(chunks: list) -> dict:
     columns: dict[str, Any] = {}
     for chunk in chunks:
         batch = chunk.to_record_batch()
-        entity = (batch.schema.metadata or {}).get(b"rerun:entity_path", b"").decode()
+        entity = _entity(chunk, batch)
         if entity == PROPERTIES:
             columns[PROPERTIES] = {f.name.split(":")[-1]: _single(batch.column(f.name)[0].as_py())
                                    for f in batch.schema if not f.name.startswith("rerun.")}
@@ -431,6 +468,11 @@ def _columns(chunks: list) -> dict:
         value_col = [n for n in batch.schema.names if n not in (TIMELINE, "rerun.controls.RowId")]
         columns.setdefault(entity, []).append((times, {n: batch.column(n) for n in value_col}))
     return columns
+
+
+def _entity(chunk: Any, batch: Any = None) -> str:
+    batch = chunk.to_record_batch() if batch is None else batch
+    return (batch.schema.metadata or {}).get(b"rerun:entity_path", b"").decode()
 
 
 def _single(value: Any) -> Any:
@@ -471,8 +513,15 @@ def _samples(columns: dict, path: Path) -> Samples:
         rho[:, i] = _aligned(columns, f"/vehicles/{i}/rho", ns, path)
     gains = np.zeros((len(t), count, count))
     a, b = np.triu_indices(count, k=1)
-    for p, q in zip(a, b):
-        gains[:, p, q] = gains[:, q, p] = _aligned(columns, f"/adjacency/{p}-{q}/true", ns, path)
+    if f"/{RAW_GAINS}" in columns:  # a swarm's channel part, not yet expanded
+        times, flat = _wide_series(columns, f"/{RAW_GAINS}")
+        if not np.array_equal(times, ns):
+            raise RecordingError(f"{path}: /{RAW_GAINS} is not sampled like /vehicles/0/sigma")
+        gains = flat.reshape(len(t), count, count)
+    else:
+        for p, q in zip(a, b):
+            gains[:, p, q] = gains[:, q, p] = _aligned(columns, f"/adjacency/{p}-{q}/true", ns,
+                                                       path)
     positions = np.zeros((len(t), count, 2))
     for i in agents:
         for k, axis in enumerate("yz"):

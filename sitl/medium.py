@@ -47,6 +47,7 @@ RETRY = 0.2  # s before a missing vehicle position is requested again
 UNWANTED = tuple((m, -1.0) for m in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                                      mavlink.MAVLINK_MSG_ID_ATTITUDE,
                                      mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE))
+WINDOW = 64  # periods of samples, fixes and replies kept (for holds and resends)
 LINGER = 1.0  # s the medium stays after the last period, answering repeated CL_TX
 
 
@@ -108,7 +109,6 @@ class Medium:
         self.held_r = np.zeros(self.count)
         self.held_h = np.zeros(self.count)
         self.stats = [LinkStats() for _ in range(self.count)]
-        self.seen: set[tuple[int, int]] = set()
         self.next_hello = 0.0
         self.waiting_since: float | None = None
         self.started_wall: float | None = None
@@ -116,6 +116,8 @@ class Medium:
         self.finished_at: float | None = None
         self.now = 0.0  # the service clock, as last passed in
         self.replies: dict[int, dict[int, bytes]] = {}
+        self.samples_in: dict[int, int] = {}   # tick → agents' samples received
+        self.fixes_in: dict[int, int] = {}     # tick → vehicles' fixes received
         self.first_arrival: dict[int, float] = {}  # real time: tick → first sample's arrival
         self.late_samples = 0      # samples that came after their period was relayed
         self.held_periods = 0      # periods relayed with some agent's sample held
@@ -185,12 +187,11 @@ class Medium:
         self.agent_peer[agent] = peer
         tick = int(round(message.time_usec / (self.period * 1e6)))
         key = (agent, tick)
-        if key in self.seen:
-            self.stats[agent].uplink_duplicates += 1
+        if key in self.h or (self.lockstep and tick < self.tick) or tick < self.tick - WINDOW:
+            self.stats[agent].uplink_duplicates += 1  # a repeat, or older than we keep
             if self.lockstep and tick < self.tick and tick in self.sent_for(agent):
                 return [("agents", self.sent_for(agent)[tick], peer)]  # our reply was lost
             return []
-        self.seen.add(key)
         self.stats[agent].uplink_received += 1
         if not self.lockstep:
             if tick < self.tick:
@@ -198,6 +199,7 @@ class Medium:
             else:
                 self.first_arrival.setdefault(tick, now)
         self.h[key] = (float(message.data[0]), float(message.data[1]))
+        self.samples_in[tick] = self.samples_in.get(tick, 0) + 1
         self.latest_h[agent] = (tick, float(message.data[0]), float(message.data[1]))
         return []
 
@@ -214,16 +216,21 @@ class Medium:
             self.vehicle_endpoints[index].drops["bad_position"] += 1
             return
         tick = round(message.time_boot_ms / (self.period * 1e3))
-        self.positions[(index, tick)] = fix
         self.latest_position[index] = fix
+        if not self.lockstep or tick < self.tick:
+            return  # real time uses the latest fix; lockstep: a repeat of a relayed period
+        if (index, tick) not in self.positions:
+            self.fixes_in[tick] = self.fixes_in.get(tick, 0) + 1
+        self.positions[(index, tick)] = fix
 
     # ------------------------------------------------------------------ the clock
 
     def _lockstep(self, now: float):
         out = []
         while not self.finished:
-            ready = all((i, self.tick) in self.h and (i, self.tick) in self.positions
-                        and i in self.agent_peer for i in range(self.count))
+            ready = (self.samples_in.get(self.tick, 0) == self.count
+                     and self.fixes_in.get(self.tick, 0) == self.count
+                     and len(self.agent_peer) == self.count)
             if not ready:
                 if self.waiting_since is None:
                     self.waiting_since = now
@@ -234,8 +241,10 @@ class Medium:
             sigma = np.array([self.h[(i, self.tick)][1] for i in range(self.count)])
             out.extend(self._exchange(self.tick, p, h, sigma))
             for i in range(self.count):
-                self.h.pop((i, self.tick - 64), None)
+                self.h.pop((i, self.tick - WINDOW), None)
                 self.positions.pop((i, self.tick - 1), None)
+            self.samples_in.pop(self.tick - WINDOW, None)
+            self.fixes_in.pop(self.tick - 1, None)
             self.tick += 1
             if self.tick > self.ticks_total:
                 self.finished, self.finished_at = True, self.now
@@ -272,7 +281,7 @@ class Medium:
             p = self._local([self.latest_position[i] for i in range(self.count)])
             out.extend(self._exchange(k, p, h, sigma))
             for i in range(self.count):
-                self.h.pop((i, k - 64), None)
+                self.h.pop((i, k - WINDOW), None)
             self.tick = k + 1
             if self.tick > self.ticks_total:
                 self.finished, self.finished_at = True, self.now
@@ -309,7 +318,7 @@ class Medium:
                                None if relay is None else relay.bearings[i])
             data = self.agents_endpoint.encode(message)
             self.sent_for(i)[tick] = data
-            self.sent_for(i).pop(tick - 64, None)
+            self.sent_for(i).pop(tick - WINDOW, None)
             self.stats[i].downlink_sent += 1
             out.append(("agents", data, self.agent_peer.get(i)))
             if self.faults.any() and self._draw(tick, i, -2) < self.faults.duplicate:

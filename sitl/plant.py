@@ -147,6 +147,7 @@ class Plant:
         self.last_recorded = -math.inf
         self.next_idle = clock_start
         self.global_cache = None
+        self.requests_pending = False
         self.default_streams = personality == "px4"  # ArduPilot: streams off until asked
         adapter = ADAPTERS[personality]
         self.vehicles = [Vehicle(i, Endpoint(i + 1, 1), adapter)
@@ -200,6 +201,9 @@ class Plant:
 
     def _requested(self):
         """Messages asked for with MAV_CMD_REQUEST_MESSAGE, sent right away to the asker."""
+        if not self.requests_pending:
+            return []
+        self.requests_pending = False
         out = []
         for vehicle in self.vehicles:
             for peer, streams in vehicle.peers.items():
@@ -257,6 +261,7 @@ class Plant:
         ack = self._command_ack(vehicle, cmd, now, streams)
         if (vehicle.armed, vehicle.mode) != before:  # state changes are announced at once
             streams.once.add(mavlink.MAVLINK_MSG_ID_HEARTBEAT)
+            self.requests_pending = True
         return ack
 
     def _command_ack(self, vehicle: Vehicle, cmd, now: float, streams: Streams):
@@ -292,6 +297,7 @@ class Plant:
         elif c == mavlink.MAV_CMD_REQUEST_MESSAGE:
             if int(cmd.param1) in ANSWERABLE:
                 streams.once.add(int(cmd.param1))
+                self.requests_pending = True
             else:
                 result = mavlink.MAV_RESULT_UNSUPPORTED
         else:

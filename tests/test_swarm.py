@@ -20,7 +20,7 @@ from pymavlink import mavutil
 from rerun.chunk import RrdReader
 
 from chaoslink import load
-from chaoslink.recording import read
+from chaoslink.recording import _columns, _series, read
 from chaoslink.runs import build_summary, load_scenario
 from chaoslink.simulate import simulate
 from sitl import swarm as sw
@@ -121,6 +121,14 @@ def test_faults_in_the_medium_do_not_stop_the_run_and_are_counted(tmp_path):
     assert 0.02 * sent < duplicated < 0.08 * sent
     assert np.all(np.isfinite(read(tmp_path / "static-five.rrd").samples.sigma))
     assert "datagrams lost to emulated faults" in result.stdout
+    # the per-link counts are in the recording too, as the run went
+    reader = RrdReader(str(tmp_path / "static-five.rrd"))
+    columns = _columns(reader.stream(store=reader.recordings()[0]).to_chunks())
+    for i, link in enumerate(links):
+        times, lost = _series(columns, f"/channel/{i}/uplink_lost", tmp_path)
+        assert times[-1] == 20 * 10**9 and np.all(np.diff(lost) >= 0)
+        assert 0 < lost[-1] <= link["uplink_lost"]
+    assert not [e for e in columns if e.startswith("/channel/raw")]
 
 
 def test_plan_refuses_duplicate_sysids_and_taken_ports():
