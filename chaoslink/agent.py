@@ -416,7 +416,7 @@ class Agent:
 def main(argv: list[str] | None = None) -> int:
     """``chaoslink agent``: one agent process."""
     from .recording import AgentPart
-    from .transport import open_transport, serve
+    from .transport import TransportError, open_transport, serve
     from .vehicle import ADAPTERS
 
     parser = argparse.ArgumentParser(prog="chaoslink agent",
@@ -452,6 +452,9 @@ def main(argv: list[str] | None = None) -> int:
         gc.collect()
         gc.freeze()  # the set-up's objects out of the collector's way: no long pauses mid-run
         serve(agent, transports, stop=lambda: bool(stopping))
+    except TransportError as exc:
+        log.error("link lost: %s", exc)
+        return 4
     finally:
         if part is not None:
             part.close()

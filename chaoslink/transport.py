@@ -178,7 +178,11 @@ class StreamTransport:
         try:
             chunk = self._read()
         except (BlockingIOError, InterruptedError):
-            chunk = b""
+            chunk = None
+        except OSError as exc:
+            raise TransportError(f"{self.address}: {exc}") from None
+        if chunk == b"" and self.address.kind == "tcp":  # readable and empty: the peer left
+            raise TransportError(f"{self.address}: connection closed by the other end")
         frames, self.buffer = split_frames(self.buffer + (chunk or b""))
         return [(frame, None) for frame in frames]
 

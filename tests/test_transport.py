@@ -1,0 +1,136 @@
+"""Connection strings and the transports behind them, on real sockets and a real pty."""
+
+import os
+import socket
+import threading
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from chaoslink.protocol import Endpoint
+from chaoslink.transport import Address, StreamTransport, TransportError, UdpTransport, parse
+
+
+def _frame(seq_endpoint: Endpoint) -> bytes:
+    return seq_endpoint.encode(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+
+
+def _read(transport, want: int, timeout: float = 5.0) -> list:
+    got, deadline = [], time.monotonic() + timeout
+    while len(got) < want and time.monotonic() < deadline:
+        got.extend(transport.read())
+        time.sleep(0.01)
+    return got
+
+
+@pytest.mark.parametrize("text, address", [
+    ("udpin:127.0.0.1:14560", Address("udpin", "127.0.0.1", 14560)),
+    ("udpout:10.0.0.2:14550", Address("udpout", "10.0.0.2", 14550)),
+    ("tcp:localhost:5760", Address("tcp", "localhost", 5760)),
+    ("/dev/ttyUSB0,921600", Address("serial", device="/dev/ttyUSB0", baud=921600)),
+    ("/dev/ttyACM0", Address("serial", device="/dev/ttyACM0", baud=57600)),
+])
+def test_connection_strings_users_know(text, address):
+    assert parse(text) == address
+    assert parse(str(address)) == address
+
+
+@pytest.mark.parametrize("text, words", [
+    ("udp:127.0.0.1:14550", "bad connection string"), ("udpin:14550", "bad connection string"),
+    ("tcp:host:port", "bad connection string"), ("udpin:127.0.0.1:70000", "out of range"),
+    ("/dev/ttyUSB0,fast", "bad baud rate")])
+def test_bad_connection_strings_say_what_to_write(text, words):
+    with pytest.raises(TransportError, match=words):
+        parse(text)
+
+
+def test_udpin_answers_every_peer_that_spoke_and_udpout_talks_to_its_target():
+    server = UdpTransport(parse("udpin:127.0.0.1:0"))
+    a = UdpTransport(parse(f"udpout:127.0.0.1:{server.port}"))
+    b = UdpTransport(parse(f"udpout:127.0.0.1:{server.port}"))
+    try:
+        ea, eb, es = Endpoint(1), Endpoint(2), Endpoint(3)
+        a.send(_frame(ea))
+        b.send(_frame(eb))
+        got = _read(server, 2)
+        assert len(got) == 2 and {peer[1] for _, peer in got} == {a.port, b.port}
+        server.send(_frame(es))  # no peer named: every peer that has spoken
+        assert len(_read(a, 1)) == 1 and len(_read(b, 1)) == 1
+        server.send(_frame(es), got[0][1])  # one peer
+        time.sleep(0.05)
+        assert len(a.read()) + len(b.read()) == 1
+    finally:
+        for t in (server, a, b):
+            t.close()
+
+
+def test_a_port_in_use_is_a_clear_error():
+    taken = UdpTransport(parse("udpin:127.0.0.1:0"))
+    try:
+        with pytest.raises(TransportError, match="cannot open udpin:127.0.0.1:.*in use"):
+            UdpTransport(parse(f"udpin:127.0.0.1:{taken.port}"))
+    finally:
+        taken.close()
+
+
+def test_tcp_stream_is_cut_into_whole_frames_and_a_closed_peer_is_an_error():
+    listener = socket.create_server(("127.0.0.1", 0))
+    port = listener.getsockname()[1]
+    sender = Endpoint(1)
+    frames = [_frame(sender) for _ in range(3)]
+    stream = b"\x00junk" + b"".join(frames)
+
+    def serve():
+        conn, _ = listener.accept()
+        with conn:
+            cuts = [0, 9, 30, len(stream)]
+            for start, end in zip(cuts, cuts[1:]):  # frames split across writes
+                conn.sendall(stream[start:end])
+                time.sleep(0.05)
+            reply = conn.recv(1024)
+            conn.sendall(reply)  # echo, then close
+        listener.close()
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    transport = StreamTransport(parse(f"tcp:127.0.0.1:{port}"))
+    try:
+        got = _read(transport, 3)
+        assert [data for data, _ in got] == frames
+        echo = _frame(sender)
+        transport.send(echo)
+        assert [data for data, _ in _read(transport, 1)] == [echo]
+        thread.join(5)
+        with pytest.raises(TransportError, match="closed by the other end"):
+            for _ in range(100):
+                transport.read()
+                time.sleep(0.01)
+    finally:
+        transport.close()
+
+
+def test_serial_device_through_a_pty():
+    master, slave = os.openpty()
+    name = os.ttyname(slave)
+    transport = StreamTransport(parse(f"{name},115200"))
+    try:
+        sender = Endpoint(7)
+        frame = _frame(sender)
+        os.write(master, frame[:5])
+        assert transport.read() == []  # half a frame: kept, not dropped
+        os.write(master, frame[5:])
+        (data, _), = _read(transport, 1)
+        assert data == frame
+        transport.send(frame)
+        time.sleep(0.05)
+        assert os.read(master, 1024) == frame
+    finally:
+        transport.close()
+        os.close(master)
+        os.close(slave)
+
+
+def test_a_missing_serial_device_is_a_clear_error():
+    with pytest.raises(TransportError, match="cannot open /dev/does-not-exist"):
+        StreamTransport(parse("/dev/does-not-exist,57600"))
