@@ -245,3 +245,14 @@ def test_realtime_swarm_follows_the_wall_clock_and_reports_its_deadlines(tmp_pat
     assert samples.sigma.shape == (201, 5) and np.all(np.isfinite(samples.sigma))
     # the same estimator as lockstep: σ heads for 32 = 1/Σ_j A_ij in both
     assert np.all(np.abs(samples.sigma[-1] - 32.0) < 0.5 * 32.0)
+
+
+def test_children_do_not_outlive_a_killed_launcher(tmp_path):
+    """SIGKILL leaves the launcher no chance to clean up: PR_SET_PDEATHSIG does it."""
+    process, kids = _start(tmp_path)
+    process.kill()
+    process.communicate(timeout=30)
+    deadline = time.monotonic() + 20
+    while any(_alive(k) for k in kids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(k) for k in kids)
