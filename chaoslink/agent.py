@@ -24,7 +24,6 @@ real time a timer drives it and the last inputs are held.
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import logging
 import struct
@@ -104,12 +103,9 @@ class Agent:
         self.latency: list[float] = []        # s from our sample out to r back, per period
         self.missed = 0                       # periods whose r was not in when due
         self.overruns = 0                     # periods computed later than one period late
-        self.missed_ticks: list[int] = []
         self.grace = 0.5 * self.period / time_scale  # s a period waits for its r
-        self.late_ticks: list[int] = []
         self.samples = Samples()
-        # load the compiled kernel now, not in the first period (real time: 0.1-1 s late)
-        K.chaos_steps(self.prm, self.x.copy(), self.m.copy(), self.n.copy(), np.zeros(1), 1)
+        K.warm(self.setup, plant=False)
         self.detector = EventDetector(index, scenario.detector, scenario.record_interval)
         self.tlog = tlog
         self.part = part
@@ -329,13 +325,11 @@ class Agent:
                 break  # r for this period may still come: wait for it, up to the grace
             if now > self._wall_of(k + 1):
                 self.overruns += 1
-                self.late_ticks.append(k)
             telem = self.telemetry[max(self.telemetry)] if self.telemetry else \
                 ex.Telemetry(np.zeros((1, 2)), np.zeros((1, 2)))
             scan = self.scans[max(self.scans)] if self.scans else None
             if k not in self.signal:
                 self.missed += 1  # zero-order hold: the latest r we have
-                self.missed_ticks.append(k)
             signal = self.signal[k] if k in self.signal else \
                 self.signal[max(self.signal)] if self.signal else (0.0, None)
             out.extend(self._period(k, telem, scan if self.scan_ticks and
@@ -346,8 +340,7 @@ class Agent:
         """Real-time figures of this agent's chaos link (lockstep: none)."""
         lat = np.array(self.latency)
         return {"periods": self.tick, "missed": self.missed, "overruns": self.overruns,
-                "replies": len(lat), "latency_s": lat.round(7).tolist(),
-                "missed_ticks": self.missed_ticks[:100], "late_ticks": self.late_ticks[:100]}
+                "replies": len(lat), "latency_s": lat.round(7).tolist()}
 
     def _period(self, k: int, telem: ex.Telemetry, ranges, signal, now: float | None = None):
         """Command, integrate, record, transmit: one exchange period from t_k."""
@@ -416,7 +409,7 @@ class Agent:
 def main(argv: list[str] | None = None) -> int:
     """``chaoslink agent``: one agent process."""
     from .recording import AgentPart
-    from .transport import TransportError, open_transport, serve
+    from .transport import TransportError, open_transport, serve_process
     from .vehicle import ADAPTERS
 
     parser = argparse.ArgumentParser(prog="chaoslink agent",
@@ -443,15 +436,8 @@ def main(argv: list[str] | None = None) -> int:
                   adapter=ADAPTERS[args.autopilot] if args.autopilot else None, tlog=tlog,
                   part=part)
     transports = {"vehicle": open_transport(args.vehicle), "medium": open_transport(args.medium)}
-    import signal
-
-    stopping = []
-    signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
-    signal.signal(signal.SIGINT, lambda *_: stopping.append(True))
     try:
-        gc.collect()
-        gc.freeze()  # the set-up's objects out of the collector's way: no long pauses mid-run
-        serve(agent, transports, stop=lambda: bool(stopping))
+        serve_process(agent, transports)
     except TransportError as exc:
         log.error("link lost: %s", exc)
         return 4

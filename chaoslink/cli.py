@@ -364,6 +364,7 @@ def _stability(args: argparse.Namespace) -> int:
     from .scenario import load, with_overrides
     from .simulate import simulate
     from .stability import classify, network_xi, stable_interval
+    from .topology import link_pattern_changes
 
     scenario = with_overrides(load(args.scenario), seed=args.seed, duration=args.duration)
     nu, gamma = scenario.estimator.nu, scenario.estimator.gamma
@@ -375,12 +376,8 @@ def _stability(args: argparse.Namespace) -> int:
           "(largest transverse Lyapunov exponent of the linearized adaptive system < 0; "
           "scan step 0.05, ends bisected to 1e-3, 2000 time units per exponent)")
     trace = simulate(scenario)
-    previous = None
-    for k, t in enumerate(trace.t):
-        pattern = tuple((trace.gains[k] > 0).ravel())
-        if pattern == previous:
-            continue
-        previous = pattern
+    for k in link_pattern_changes(trace.gains):
+        t = trace.t[k]
         whole = network_xi(trace.gains[k], gamma)
         connected = not np.any(np.abs(whole) < 1e-9)
         parts = []

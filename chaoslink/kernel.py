@@ -678,3 +678,18 @@ def plant_steps(dt: float, kind: int, p: np.ndarray, v: np.ndarray, accel: np.nd
                                                   + 2.0 * k[2, i, q] + k[3, i, q])
                 v[i, q] = v[i, q] + (dt / 6.0) * (k[0, i, 2 + q] + 2.0 * k[1, i, 2 + q]
                                                   + 2.0 * k[2, i, 2 + q] + k[3, i, 2 + q])
+
+
+def warm(setup, *, chaos: bool = True, plant: bool = True) -> None:
+    """Call the per-period steps once on throwaway copies: compiles them, or loads them
+    from numba's cache, before a swarm process needs them (done in its first period, the
+    loading alone made a real-time period 0.1-1 s late)."""
+    init = setup.initial
+    if chaos:
+        chaos_steps(_parameters(setup), init.x[:1].copy(), init.m[:1].copy(),
+                    init.n[:1].copy(), np.zeros(1), 1)
+    if plant:
+        sc = setup.scenario
+        form = _formation_array(sc) if setup.kind == "formation" else np.zeros((1, 6))
+        plant_steps(sc.dt, LEADER, init.p[:1].copy(), init.v[:1].copy(), np.zeros((1, 2)), 0.0,
+                    1, form[:1])

@@ -449,6 +449,16 @@ def clusters(x: np.ndarray, scale: float, threshold: float = 0.05) -> np.ndarray
     return labels
 
 
+def link_pattern_changes(gains: np.ndarray) -> list[int]:
+    """Sample indices where the set of links (``gains`` (T, N, N) > 0) differs from the
+    sample before, the first sample included."""
+    if not len(gains):
+        return []
+    linked = (np.asarray(gains) > 0).reshape(len(gains), -1)
+    changed = np.any(linked[1:] != linked[:-1], axis=1)
+    return [0, *(np.nonzero(changed)[0] + 1).tolist()]
+
+
 def components(gains: np.ndarray) -> np.ndarray:
     """Connected components of the link graph (``gains`` (N, N)), labelled like ``clusters``."""
     from scipy.sparse.csgraph import connected_components

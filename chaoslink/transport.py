@@ -13,8 +13,10 @@ losing most packets under load here; a drained non-blocking socket did not).
 
 from __future__ import annotations
 
+import gc
 import logging
 import selectors
+import signal
 import socket
 import time
 from collections.abc import Callable
@@ -235,6 +237,26 @@ def serve(service: Service, transports: dict[str, Transport], *,
                 idle()
     finally:
         selector.close()
+
+
+def serve_process(service: Service, transports: dict[str, Transport], *,
+                  on_wake: Callable[[], None] | None = None) -> None:
+    """:func:`serve` as a process's main loop: SIGTERM and SIGINT end it cleanly (the
+    caller's ``finally`` closes its files), and the set-up's objects are frozen out of
+    the garbage collector's way, so no long collection pauses a run. ``on_wake`` runs
+    on every wake-up (progress reports)."""
+    stopping: list[bool] = []
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: stopping.append(True))
+    gc.collect()
+    gc.freeze()
+
+    def stop() -> bool:
+        if on_wake is not None:
+            on_wake()
+        return bool(stopping)
+
+    serve(service, transports, stop=stop)
 
 
 def _send(transports: dict[str, Transport], outgoing: Outgoing) -> None:

@@ -25,7 +25,6 @@ discarded. Counts per link go to the recording (``channel/stats``) and the summa
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import logging
 import math
@@ -105,13 +104,11 @@ class Medium:
         self.h: dict[tuple[int, int], tuple[float, float]] = {}
         self.positions: dict[tuple[int, int], np.ndarray] = {}
         self.latest_position: dict[int, np.ndarray] = {}
-        self.latest_h: dict[int, tuple[int, float, float]] = {}
         self.held_r = np.zeros(self.count)
         self.held_h = np.zeros(self.count)
         self.stats = [LinkStats() for _ in range(self.count)]
         self.next_hello = 0.0
         self.waiting_since: float | None = None
-        self.started_wall: float | None = None
         self.finished = False
         self.finished_at: float | None = None
         self.now = 0.0  # the service clock, as last passed in
@@ -200,7 +197,6 @@ class Medium:
                 self.first_arrival.setdefault(tick, now)
         self.h[key] = (float(message.data[0]), float(message.data[1]))
         self.samples_in[tick] = self.samples_in.get(tick, 0) + 1
-        self.latest_h[agent] = (tick, float(message.data[0]), float(message.data[1]))
         return []
 
     def sent_for(self, agent: int) -> dict:
@@ -397,7 +393,7 @@ class Medium:
 
 def main(argv: list[str] | None = None) -> int:
     from chaoslink.recording import ChannelPart
-    from chaoslink.transport import UdpTransport, parse, serve
+    from chaoslink.transport import UdpTransport, parse, serve_process
     from sitl.plant import port_of
 
     parser = argparse.ArgumentParser(description="chaoslink channel emulator")
@@ -431,25 +427,17 @@ def main(argv: list[str] | None = None) -> int:
                                 for i in range(scenario.n_agents)]
     transports = {"agents": UdpTransport(parse(args.listen))}
     transports.update({f"vehicle-{i}": UdpTransport(parse(v)) for i, v in enumerate(vehicles)})
-    import signal
-
-    stopping = []
-    signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
-    signal.signal(signal.SIGINT, lambda *_: stopping.append(True))
     started = time.monotonic()
     shown = [-1, 0.0]
 
-    def stop() -> bool:
+    def progress() -> None:
         now = time.monotonic()
-        if args.progress and medium.tick != shown[0] and now - shown[1] > 0.2:
+        if medium.tick != shown[0] and now - shown[1] > 0.2:
             shown[:] = [medium.tick, now]
             print(f"progress {medium.tick} {medium.ticks_total + 1}", flush=True)
-        return bool(stopping)
 
     try:
-        gc.collect()
-        gc.freeze()  # the set-up's objects out of the collector's way: no long pauses mid-run
-        serve(medium, transports, stop=stop)
+        serve_process(medium, transports, on_wake=progress if args.progress else None)
     finally:
         if recorder is not None:
             recorder.close()

@@ -34,7 +34,6 @@ time with time stamp 0, as an autopilot's does while it waits on the ground. Wit
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import logging
 import math
@@ -158,11 +157,10 @@ class Plant:
         self.form = self._formation_array()
         if recorder is not None:
             recorder.warm(0.0, self.p.copy(), ex.leader_of(scenario, 0.0))
-        if self.kind != "static":  # load the compiled plant step now, not in the first period
+        if self.kind != "static":
             from chaoslink import kernel as K
 
-            K.plant_steps(scenario.dt, K.LEADER, self.p[:1].copy(), self.v[:1].copy(),
-                          np.zeros((1, 2)), 0.0, 1, self.form[:1])
+            K.warm(self.setup, chaos=False)
         self.ticks_total = self.setup.n_steps // self.k_ex
         if free_run:  # a plant on its own (a ground station flies it): physics from launch
             if lockstep:
@@ -546,7 +544,7 @@ def _cm(value: float) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     from chaoslink.recording import PlantPart
-    from chaoslink.transport import UdpTransport, parse, serve
+    from chaoslink.transport import UdpTransport, parse, serve_process
 
     parser = argparse.ArgumentParser(description="chaoslink SITL plant")
     parser.add_argument("--scenario", required=True)
@@ -572,15 +570,8 @@ def main(argv: list[str] | None = None) -> int:
     transports = {plant.link(i): UdpTransport(parse(f"udpin:{args.host}:"
                                                     f"{port_of(args.base_port, i)}"))
                   for i in range(scenario.n_agents)}
-    import signal
-
-    stopping = []
-    signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
-    signal.signal(signal.SIGINT, lambda *_: stopping.append(True))
     try:
-        gc.collect()
-        gc.freeze()  # the set-up's objects out of the collector's way: no long pauses mid-run
-        serve(plant, transports, stop=lambda: bool(stopping))
+        serve_process(plant, transports)
     finally:
         if recorder is not None:
             recorder.close()

@@ -236,18 +236,10 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
 def _warm_kernel(scenario) -> None:
     """Compile (or load from numba's cache) the steps every agent runs, once, here:
     N agents compiling at once on a small machine would each take the full time."""
-    import numpy as np
-
     from chaoslink import kernel as K
     from chaoslink.simulate import prepare
 
-    setup = prepare(scenario)
-    prm = K._parameters(setup)
-    init = setup.initial
-    K.chaos_steps(prm, init.x[:1].copy(), init.m[:1].copy(), init.n[:1].copy(), np.zeros(1), 1)
-    form = K._formation_array(scenario) if setup.kind == "formation" else np.zeros((1, 6))
-    K.plant_steps(scenario.dt, K.LEADER, init.p[:1].copy(), init.v[:1].copy(), np.zeros((1, 2)),
-                  0.0, 1, form[:1])
+    K.warm(prepare(scenario))
 
 
 class _Supervisor:

@@ -92,3 +92,13 @@ def test_spectrum_of_the_complete_graph():
 def test_detector_validation():
     with pytest.raises(ScenarioError, match="jump_threshold"):
         Detector(jump_threshold=0.0)
+
+
+def test_link_pattern_changes_are_the_samples_where_the_link_set_differs():
+    from chaoslink.topology import link_pattern_changes
+
+    gains = np.zeros((6, 3, 3))
+    gains[2:, 0, 1] = gains[2:, 1, 0] = [1.0, 2.0, 2.0, 0.5]  # a link appears, then changes gain
+    gains[5, 1, 2] = gains[5, 2, 1] = 1.0
+    assert link_pattern_changes(gains) == [0, 2, 5]
+    assert link_pattern_changes(np.zeros((0, 3, 3))) == []

@@ -26,7 +26,7 @@ from chaoslink import Channel, Obstacles, Scenario, load, simulate
 from chaoslink.metrics import attractor_scale
 from chaoslink.oscillators import OSCILLATORS
 from chaoslink.scenario import Agents
-from chaoslink.topology import components, xi
+from chaoslink.topology import components, link_pattern_changes, xi
 
 
 def transverse_exponent(nu: float, xi_: float, adaptive: bool, *, a: float = 0.2,
@@ -82,12 +82,8 @@ def main() -> int:
     sc = load("five-robots")
     trace = simulate(sc)
     print(f"\n3. xi along the default five-robots run (gamma = {sc.estimator.gamma})")
-    previous = None
-    for k, t in enumerate(trace.t):
-        pattern = tuple((trace.gains[k] > 0).ravel())
-        if pattern == previous:
-            continue
-        previous = pattern
+    for k in link_pattern_changes(trace.gains):
+        t = trace.t[k]
         labels = components(trace.gains[k])
         parts = []
         for g in range(labels.max() + 1):
