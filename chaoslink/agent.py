@@ -36,6 +36,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from . import exchange as ex
 from . import kernel as K
+from .estimator import sigma as sigma_of
 from .motion import ray_directions, repulsion
 from .protocol import RX, Endpoint, chaos_tx, finite_values, is_chaos
 from .runs import load_scenario
@@ -370,8 +371,6 @@ class Agent:
         return out
 
     def _record(self, t: float, r: np.ndarray) -> None:
-        from .estimator import sigma as sigma_of
-
         sigma = float(sigma_of(self.m, self.n, self.sc.estimator)[0])
         h = float(self.x[0, 0])
         rho = 0.0 if r[0] == 0.0 else h / float(r[0])

@@ -44,6 +44,8 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from chaoslink import exchange as ex
+from chaoslink import kernel as K
+from chaoslink.motion import scan
 from chaoslink.protocol import Endpoint
 from chaoslink.runs import load_scenario
 from chaoslink.simulate import prepare
@@ -158,8 +160,6 @@ class Plant:
         if recorder is not None:
             recorder.warm(0.0, self.p.copy(), ex.leader_of(scenario, 0.0))
         if self.kind != "static":
-            from chaoslink import kernel as K
-
             K.warm(self.setup, chaos=False)
         self.ticks_total = self.setup.n_steps // self.k_ex
         if free_run:  # a plant on its own (a ground station flies it): physics from launch
@@ -402,8 +402,6 @@ class Plant:
                 accel[i] = (velocity - self.v[i]) / TAU_V
         if self.kind == "static":
             return
-        from chaoslink import kernel as K
-
         moving = np.array([not (v.setpoint is not None and v.setpoint[1] is not None
                                 and v.following) for v in self.vehicles])
         if moving.any():
@@ -414,8 +412,6 @@ class Plant:
             self.p[moving], self.v[moving] = p, v
 
     def _formation_array(self) -> np.ndarray:
-        from chaoslink import kernel as K
-
         return K._formation_array(self.sc) if self.kind == "formation" else np.zeros((1, 6))
 
     # ------------------------------------------------------------------ messages out
@@ -514,8 +510,6 @@ class Plant:
         return self.global_cache[1]
 
     def _obstacle_distance(self, i: int, t_ms: int):
-        from chaoslink.motion import scan
-
         motion = self.sc.motion
         ranges, _ = scan(self.p[i][None, :], self.v[i][None, :], motion.sensor,
                          self.sc.obstacles)
