@@ -121,8 +121,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
         return mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
 
     def decode(mav, data):
-        mav.buf, mav.buf_index = bytearray(), 0  # a fresh parse per datagram
-        return mav.parse_buffer(data) or []
+        return [mav.decode(bytearray(data))]  # one whole frame per datagram: pymavlink's fastest path
 
     zeros = [0.0] * 58
     if role == "plant":
