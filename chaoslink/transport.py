@@ -13,8 +13,10 @@ losing most packets under load here; a drained non-blocking socket did not).
 
 from __future__ import annotations
 
+import ctypes
 import gc
 import logging
+import os
 import selectors
 import signal
 import socket
@@ -27,6 +29,7 @@ from .errors import ChaoslinkError
 
 log = logging.getLogger(__name__)
 PEER_TIMEOUT = 30.0  # seconds a udpin peer stays a destination without sending
+PARENT_ENV = "CHAOSLINK_PARENT_PID"  # a launcher's pid: serve_process dies with it
 
 
 class TransportError(ChaoslinkError, OSError):
@@ -248,6 +251,8 @@ def serve_process(service: Service, transports: dict[str, Transport], *,
     stopping: list[bool] = []
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: stopping.append(True))
+    if not _die_with_parent():
+        stopping.append(True)  # the launcher is already gone
     gc.collect()
     gc.freeze()
 
@@ -257,6 +262,20 @@ def serve_process(service: Service, transports: dict[str, Transport], *,
         return bool(stopping)
 
     serve(service, transports, stop=stop)
+
+
+def _die_with_parent() -> bool:
+    """With ``CHAOSLINK_PARENT_PID`` set, have the kernel send us SIGTERM when that process
+    dies (PR_SET_PDEATHSIG); False if it is already gone. Set here, after exec, not in a
+    ``preexec_fn``: a fork of a launcher with threads (Rerun's) can hang before exec."""
+    expected = os.environ.get(PARENT_ENV)
+    if not expected:
+        return True
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the launcher's own shutdown must do
+        return True
+    return os.getppid() == int(expected)
 
 
 def _send(transports: dict[str, Transport], outgoing: Outgoing) -> None:

@@ -12,8 +12,9 @@ duplicate system ids or ports already taken, prints the connection table, starts
 and supervises them: the medium reports its progress on stdout; the run ends when
 the medium and every agent have finished (then the plant is stopped). Ctrl-C or
 SIGTERM stops every child (SIGTERM, then SIGKILL after a grace period); a child that
-dies stops the others and the launcher exits non-zero naming it; children get
-PR_SET_PDEATHSIG so none outlives a killed launcher; a run that makes no progress for
+dies stops the others and the launcher exits non-zero naming it; children set
+PR_SET_PDEATHSIG (:func:`chaoslink.transport.serve_process`, told the launcher's pid in
+``CHAOSLINK_PARENT_PID``) so none outlives a killed launcher; a run that makes no progress for
 ``stall_timeout`` seconds is stopped the same way.
 
 Each process writes its part of the recording under one recording id
@@ -25,7 +26,6 @@ link, written by its agent.
 
 from __future__ import annotations
 
-import ctypes
 import json
 import os
 import shutil
@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from chaoslink.errors import ChaoslinkError
+from chaoslink.transport import PARENT_ENV
 from sitl.plant import port_of
 
 HOST = "127.0.0.1"
@@ -130,14 +131,6 @@ class Child:
     @property
     def code(self) -> int | None:
         return None if self.process is None else self.process.poll()
-
-
-def _die_with_parent() -> None:  # pragma: no cover - runs in the child
-    """PR_SET_PDEATHSIG: the kernel sends SIGTERM to the child if the launcher dies."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
-    except OSError:
-        pass
 
 
 @dataclass
@@ -261,8 +254,8 @@ class _Supervisor:
                     child.argv, stdin=subprocess.DEVNULL,
                     stdout=subprocess.PIPE if child.name == "medium" else subprocess.DEVNULL,
                     stderr=open(child.log, "wb"),  # noqa: SIM115  the child owns it
-                    start_new_session=True, preexec_fn=_die_with_parent,  # noqa: PLW1509  no threads here
-                    env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                    start_new_session=True,  # no preexec_fn: this process may have threads
+                    env={**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid())})
             os.set_blocking(self.children[1].process.stdout.fileno(), False)
             self._wait()
         except BaseException:
