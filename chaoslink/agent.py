@@ -19,6 +19,15 @@ oscillator and estimator over the period with r held (the same compiled step as 
 in-process sampled mode), records, and transmits H(x_i), σ_i for t_{k+1}. In lockstep
 it waits for those inputs and repeats its own last messages if they do not come; in
 real time a timer drives it and the last inputs are held.
+
+The period has two halves that need different inputs: the *motion* (the setpoint for
+[t_k, t_{k+1}]) needs the vehicle's telemetry, and r only where the command uses what
+the medium relays (the formation law); the *chaos* (integrate, record, transmit) needs
+only r. In lockstep they advance on their own, the motion at most ``LEAD`` periods
+ahead: the vehicle flies period k while the medium computes r_k, so the swarm's clock
+goes round two loops side by side (agent → plant → agent, agent → medium → agent)
+rather than one chain through all three. Each half computes exactly what it did in
+one chain; only the order of the datagrams changes.
 """
 
 from __future__ import annotations
@@ -48,6 +57,7 @@ from .wire import SECTORS, ranges_from_cm, sector_of_ray
 log = logging.getLogger("chaoslink.agent")
 RETRY = 0.25  # s between repeats of an unanswered command or message
 EPOCH_TICKS = 50  # real time: periods over which the plant's clock is still being locked to
+LEAD = 1  # lockstep: periods the motion may run ahead of the chaos (module docstring)
 COMPANION = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 
 STATES = ("waiting", "configuring", "arming", "prestreaming", "moding", "flying", "done")
@@ -90,7 +100,9 @@ class Agent:
         self.forced_adapter = adapter is not None
         self.state = "waiting"
         self.heartbeat = None
-        self.tick = 0
+        self.tick = 0         # the chaos half: the period whose r is awaited
+        self.motion_tick = 0  # the motion half: the period whose setpoint is next
+        self.motion_needs_r = self.setup.kind == "formation"
         self.telemetry: dict[int, ex.Telemetry] = {}
         self.scans: dict[int, np.ndarray] = {}
         self.signal: dict[int, tuple[float, ex.Relay | None]] = {}
@@ -245,10 +257,12 @@ class Agent:
                 out.append(("medium", self.last_tx, None))
             if self.last_setpoint is not None:
                 out.append(("vehicle", self.last_setpoint, None))
-            if self.tick not in self.telemetry:
+            k = self.motion_tick
+            if k < self.ticks_total and k not in self.telemetry:
                 out.append(self._command(mavlink.MAV_CMD_REQUEST_MESSAGE,
                                          mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED))
-            if self.scan_ticks and self.tick % self.scan_ticks == 0 and self.tick not in self.scans:
+            if k < self.ticks_total and self.scan_ticks and k % self.scan_ticks == 0 and \
+                    k not in self.scans:
                 out.append(self._command(mavlink.MAV_CMD_REQUEST_MESSAGE,
                                          mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE))
             return out
@@ -304,15 +318,31 @@ class Agent:
     # ------------------------------------------------------------------ one period
 
     def _lockstep(self, now: float):
+        """Advance each half as far as its inputs allow (module docstring)."""
         out = []
-        while self.state == "flying":
-            k = self.tick
-            scan_due = self.scan_ticks and k % self.scan_ticks == 0
-            if k not in self.signal or k not in self.telemetry or (scan_due and k not in self.scans):
-                break
-            out.extend(self._period(k, self.telemetry[k], self.scans.get(k), self.signal[k]))
-            self.next_retry = now + RETRY
+        progressed = True
+        while progressed and self.state == "flying":
+            progressed = False
+            k = self.tick  # first: the sample is what the emulator, and so everyone, waits on
+            if k in self.signal and (not self.motion_needs_r or self.motion_tick > k
+                                     or k >= self.ticks_total):
+                out.extend(self._chaos(k, self.signal[k]))
+                progressed = True
+            k = self.motion_tick
+            if self.state == "flying" and k < self.ticks_total and k <= self.tick + LEAD and \
+                    self._motion_ready(k):
+                out.append(self._motion(k, self.telemetry[k], self.scans.get(k),
+                                        self.signal[k][1] if self.motion_needs_r else None))
+                self.motion_tick = k + 1
+                progressed = True
+            if progressed:
+                self.next_retry = now + RETRY
         return out
+
+    def _motion_ready(self, k: int) -> bool:
+        scan_due = self.scan_ticks and k % self.scan_ticks == 0
+        return k in self.telemetry and not (scan_due and k not in self.scans) and \
+            (not self.motion_needs_r or k in self.signal)
 
     def _wall_of(self, tick: int) -> float:
         return self.started_wall + tick * self.period / self.time_scale
@@ -344,31 +374,38 @@ class Agent:
                 "replies": len(lat), "latency_s": lat.round(7).tolist()}
 
     def _period(self, k: int, telem: ex.Telemetry, ranges, signal, now: float | None = None):
-        """Command, integrate, record, transmit: one exchange period from t_k."""
+        """Command, integrate, record, transmit: one exchange period from t_k (real time)."""
+        self.motion_tick = k + 1
+        return [self._motion(k, telem, ranges, signal[1]), *self._chaos(k, signal, now)]
+
+    def _motion(self, k: int, telem: ex.Telemetry, ranges, relay):
+        """The setpoint for [t_k, t_{k+1}] from the telemetry (and relay) of t_k."""
         t = k * self.period
-        r, relay = signal
         if ranges is not None:
             directions = ray_directions(telem.v, self.sc.motion.sensor)
             self.push = repulsion(ranges, directions, self.sc.motion)
         cmd = ex.command(self.sc, t, t + self.period, telem, self.push, self.offsets, relay,
                          rows=slice(self.i, self.i + 1) if relay is not None or
                          self.setup.kind == "tracks" else slice(None))
-        out = [self._setpoint(cmd.accel, round((t + self.period) * 1e3), cmd)]
-        self.last_setpoint = out[0][1]
+        setpoint = self._setpoint(cmd.accel, round((t + self.period) * 1e3), cmd)
+        self.last_setpoint = setpoint[1]
+        _prune(self.telemetry, k)
+        _prune(self.scans, k)
+        return setpoint
+
+    def _chaos(self, k: int, signal, now: float | None = None):
+        """Record at t_k, integrate over the period with r_k held, transmit for t_{k+1}."""
+        r, _relay = signal
         r_held = np.array([r])
         if k % self.rec_ticks == 0:
-            self._record(t, r_held)
-        for store in (self.telemetry, self.scans, self.signal):
-            latest = max(store) if store else None  # kept: what a hold falls back on
-            for old in [key for key in store if key < k and key != latest]:
-                del store[old]
+            self._record(k * self.period, r_held)
+        _prune(self.signal, min(k, self.motion_tick))
         if k >= self.ticks_total:
             self.state = "done"
-            return out
+            return []
         K.chaos_steps(self.prm, self.x, self.m, self.n, r_held, self.k_ex)
         self.tick = k + 1
-        out.append(self._tx(self.tick, now))
-        return out
+        return [self._tx(self.tick, now)]
 
     def _record(self, t: float, r: np.ndarray) -> None:
         sigma = float(sigma_of(self.m, self.n, self.sc.estimator)[0])
@@ -403,6 +440,13 @@ class Agent:
             if link == "vehicle":
                 self._log(data)
         return out
+
+
+def _prune(store: dict, k: int) -> None:
+    """Forget inputs older than period ``k``, but the latest (what a hold falls back on)."""
+    latest = max(store) if store else None
+    for old in [key for key in store if key < k and key != latest]:
+        del store[old]
 
 
 def main(argv: list[str] | None = None) -> int:

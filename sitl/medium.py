@@ -369,10 +369,11 @@ class Medium:
     def _request_missing(self):
         out = []
         for i in range(self.count):
-            if (i, self.tick) not in self.positions:
+            if (i, self.tick) not in self.positions:  # the one of t_k: the plant may be past it
                 ask = mavlink.MAVLink_command_long_message(
                     i + 1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
-                    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0, 0, 0, 0, 0, 0)
+                    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                    round(self.tick * self.period * 1e3), 1, 0, 0, 0, 0)
                 out.append((f"vehicle-{i}", self.vehicle_endpoints[i].encode(ask), None))
         return out
 

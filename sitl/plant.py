@@ -13,7 +13,9 @@ behaves like an autopilot:
   SYS_STATUS, EXTENDED_SYS_STATE and HOME_POSITION on the wall clock;
 * LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ATTITUDE and OBSTACLE_DISTANCE (the range
   finder, 72 sectors) on the simulation clock, each at an interval a peer can set with
-  MAV_CMD_SET_MESSAGE_INTERVAL, or once with MAV_CMD_REQUEST_MESSAGE;
+  MAV_CMD_SET_MESSAGE_INTERVAL, or once with MAV_CMD_REQUEST_MESSAGE (in lockstep, param3 = 1
+  asks for the one stamped param2 = time_boot_ms, kept for the last periods: the plant
+  may have flown on before an emulator finds it lost a position);
 * COMMAND_LONG arm/disarm, DO_SET_MODE, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, answered
   with COMMAND_ACK; PX4's OFFBOARD is refused until setpoints have streamed for 1 s;
 * SET_POSITION_TARGET_LOCAL_NED (acceleration, velocity, or position with velocity)
@@ -62,6 +64,7 @@ from chaoslink.wire import SECTORS, ranges_to_cm, sector_of_ray, to_global
 
 log = logging.getLogger("sitl.plant")
 TAU_V = 0.5  # s, the velocity loop of velocity setpoints and of braking to a hold
+HISTORY = 32  # lockstep: streamed messages kept per vehicle, for requests of a past one
 IDLE_STREAM = 0.25  # s of wall time between position reports before the clock starts
 WALL_STREAMS = {mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
                 mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
@@ -94,6 +97,7 @@ class Streams:
     intervals: dict = field(default_factory=dict)
     next_due: dict = field(default_factory=dict)
     once: set = field(default_factory=set)
+    past: dict = field(default_factory=dict)  # msg_id → the time_boot_ms asked for
 
 
 @dataclass
@@ -115,6 +119,7 @@ class Vehicle:
     peers: dict = field(default_factory=dict)   # peer → its Streams
     next_wall: dict = field(default_factory=dict)
     holding: bool = False
+    history: dict = field(default_factory=dict)  # (msg_id, time_boot_ms) → message sent
 
     @property
     def following(self) -> bool:
@@ -208,7 +213,12 @@ class Plant:
                 for msg_id in sorted(streams.once):
                     if msg_id != mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE or self.kind == "leader":
                         out.append(self._send(vehicle, self._message(vehicle, msg_id), peer))
+                for msg_id, t_ms in streams.past.items():
+                    past = vehicle.history.get((msg_id, t_ms))
+                    if past is not None:
+                        out.append(self._send(vehicle, past, peer))
                 streams.once.clear()
+                streams.past.clear()
         return out
 
     def idle(self) -> None:
@@ -294,7 +304,10 @@ class Plant:
             streams.next_due.pop(msg_id, None)
         elif c == mavlink.MAV_CMD_REQUEST_MESSAGE:
             if int(cmd.param1) in ANSWERABLE:
-                streams.once.add(int(cmd.param1))
+                if cmd.param3 == 1 and int(cmd.param1) in SIM_STREAMS:
+                    streams.past[int(cmd.param1)] = int(cmd.param2)  # one already sent
+                else:
+                    streams.once.add(int(cmd.param1))
                 self.requests_pending = True
             else:
                 result = mavlink.MAV_RESULT_UNSUPPORTED
@@ -442,8 +455,14 @@ class Plant:
                         streams.next_due[msg_id] = self.sim + interval
                         due_to.append(peer)
                 if due_to:
-                    data = self._send(vehicle, self._message(vehicle, msg_id))[1]
+                    message = self._message(vehicle, msg_id)
+                    data = self._send(vehicle, message)[1]
                     out.extend((self.link(vehicle.index), data, peer) for peer in due_to)
+                    if self.lockstep:
+                        history = vehicle.history
+                        history[(msg_id, int(round(self.sim * 1e3)))] = message
+                        while len(history) > HISTORY:
+                            del history[next(iter(history))]
         return out
 
     def _send(self, vehicle: Vehicle, message, peer=None):
@@ -461,20 +480,19 @@ class Plant:
     def _message(self, vehicle: Vehicle, msg_id: int):
         i = vehicle.index
         t_ms = int(round(self.sim * 1e3))
-        p, v = self.p[i], self.v[i]
+        (east, north), (ve, vn) = self.p[i].tolist(), self.v[i].tolist()  # Python floats: cheap
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return mavlink.MAVLink_local_position_ned_message(
-                t_ms, float(p[1]), float(p[0]), -float(self.site.altitude),
-                float(v[1]), float(v[0]), 0.0)
+                t_ms, north, east, -float(self.site.altitude), vn, ve, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            lat, lon, alt = (column[i:i + 1] for column in self._global())
-            heading = int(round(math.degrees(math.atan2(v[0], v[1])) % 360 * 100)) \
-                if np.hypot(*v) > 1e-3 else 65535
+            lat, lon, alt = self._global()
+            heading = int(round(math.degrees(math.atan2(ve, vn)) % 360 * 100)) \
+                if math.hypot(ve, vn) > 1e-3 else 65535
             return mavlink.MAVLink_global_position_int_message(
-                t_ms, int(lat[0]), int(lon[0]), int(alt[0]), int(round(self.site.altitude * 1e3)),
-                _cm(v[1]), _cm(v[0]), 0, heading)
+                t_ms, lat[i], lon[i], alt[i], int(round(self.site.altitude * 1e3)),
+                _cm(vn), _cm(ve), 0, heading)
         if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            yaw = math.atan2(v[0], v[1]) if np.hypot(*v) > 1e-3 else 0.0
+            yaw = math.atan2(ve, vn) if math.hypot(ve, vn) > 1e-3 else 0.0
             return mavlink.MAVLink_attitude_message(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE:
             return self._obstacle_distance(i, t_ms)
@@ -506,7 +524,8 @@ class Plant:
         """Every vehicle's GLOBAL_POSITION_INT fields, converted once per simulation time
         (vectorized, as the in-process sampled mode converts them)."""
         if self.global_cache is None or self.global_cache[0] != self.sim:
-            self.global_cache = (self.sim, to_global(self.p, self.site))
+            self.global_cache = (self.sim, tuple(np.asarray(c, dtype=np.int64).tolist()
+                                                 for c in to_global(self.p, self.site)))
         return self.global_cache[1]
 
     def _obstacle_distance(self, i: int, t_ms: int):
@@ -530,7 +549,7 @@ class Plant:
 
 
 def _cm(value: float) -> int:
-    return int(max(-32767, min(32767, round(value * 100))))
+    return max(-32767, min(32767, round(value * 100)))
 
 
 # --------------------------------------------------------------------------- the process

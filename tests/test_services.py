@@ -53,6 +53,33 @@ def test_lockstep_services_equal_the_in_process_sampled_run(name, personality):
 
 
 @pytest.mark.parametrize("name", ["five-robots", "formation"])
+def test_lost_datagrams_are_asked_for_again_and_change_nothing(name):
+    """Every 17th datagram lost, on every link and in both directions: the retries (CL_TX
+    repeated, CL_RX resent, setpoints repeated, positions and scans requested) fill the
+    gaps, and the run is still the in-process sampled run, bit for bit."""
+    scenario = load_scenario(name, {"duration": 5.0, "coupling": "sampled",
+                                    "exchange_period": 0.05, "record_interval": 0.5})
+    seen = collections.Counter()
+
+    def lossy(src, dst, data):
+        seen["all"] += 1
+        if seen["all"] % 17:
+            return True
+        seen[(src[0].rstrip("0123456789"), dst[0].rstrip("0123456789"))] += 1
+        return False
+
+    _, _, medium, agents = _swarm(scenario, "ardupilot", tap=lossy)
+    trace = simulate(scenario)
+    assert medium.finished and all(a.done() for a in agents)
+    for path in [("agent", "medium"), ("medium", "agent"), ("agent", "plant"),
+                 ("plant", "agent"), ("plant", "medium")]:
+        assert seen[path] > 0, path  # every kind of link lost some
+    x = np.array([a.samples.x for a in agents]).transpose(1, 0, 2)
+    sigma = np.array([a.samples.sigma for a in agents]).T
+    assert np.array_equal(x, trace.x) and np.array_equal(sigma, trace.sigma)
+
+
+@pytest.mark.parametrize("name", ["five-robots", "formation"])
 def test_stock_pymavlink_decodes_every_datagram_the_services_send(name):
     """Every datagram of a run through the dialect mavutil switches to on MAVLink 2 frames
     (ardupilotmega v2.0), strict: no robust parsing, any bad frame raises."""
