@@ -1,6 +1,6 @@
 """Benchmark of the SITL swarm, side by side with its baseline in one run.
 
-    python tools/bench_swarm.py [--sizes 5 20] [--periods 600] [--repeats 3]
+    python tools/bench_swarm.py [--sizes 5 20] [--periods 2000] [--repeats 3]
                                 [--realtime 20@100 5@100 20@20] [--realtime-duration 30]
 
 1. Lockstep periods per second of ``chaoslink swarm`` (plant, channel emulator and one
@@ -10,7 +10,10 @@
    period — LOCAL_POSITION_NED plant → agent, GLOBAL_POSITION_INT plant → emulator,
    DEBUG_FLOAT_ARRAY agent → emulator → agent, SET_POSITION_TARGET_LOCAL_NED agent →
    plant, each encoded and decoded with pymavlink — with blocking sockets and no
-   dynamics, no estimator, no recording, no logs.
+   dynamics, no estimator, no recording, no logs. Its agents keep the swarm's
+   dependencies: the setpoint of period k waits for the position of t_k, the sample for
+   t_(k+1) for r_k, and the setpoint runs at most one period ahead (the swarm's lockstep
+   does that; a limit that did not would be no limit).
 3. Real time: N vehicles at an exchange rate (100 Hz: exchange period = dt = 0.01, time
    scale 1): agent → emulator → agent latency p50/p99 over every period of every agent,
    and the periods whose r was not in by its deadline (half a period of grace).
@@ -33,6 +36,8 @@ import time
 from pathlib import Path
 
 HOST = "127.0.0.1"
+# ports below Linux's ephemeral range (32768-60999): a socket bound to port 0 by one of the
+# processes starting up could otherwise take a vehicle's port before the plant binds it
 
 
 def ring_scenario(count: int, directory: Path) -> Path:
@@ -201,20 +206,24 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
         sel.register(vehicle, selectors.EVENT_READ)
         sel.register(medium, selectors.EVENT_READ)
         telemetry, signal = set(), set()
-        for k in range(periods):
-            while k not in telemetry or k not in signal:
-                for key, _ in sel.select():
-                    data, _ = key.fileobj.recvfrom(2048)
-                    for m in decode(mav, data):
-                        if m.get_type() == "LOCAL_POSITION_NED":
-                            telemetry.add(round(m.time_boot_ms / 50))
-                        elif m.get_type() == "DEBUG_FLOAT_ARRAY":
-                            signal.add(round(m.time_usec / 50_000))
-            vehicle.sendto(mavlink.MAVLink_set_position_target_local_ned_message(
-                (k + 1) * 50, i + 1, 1, 1, 0b110000111111, 0, 0, 0, 0, 0, 0, 0.1, 0.2, 0,
-                0, 0).pack(mav), vehicle_addr)
-            medium.sendto(mavlink.MAVLink_debug_float_array_message(
-                (k + 1) * 50_000, b"CL_TX", i, zeros).pack(mav), medium_addr)
+        motion, chaos = 0, 0  # as the agent: the setpoint of period k needs the position
+        while chaos < periods:  # of t_k, the sample for t_(k+1) needs r_k; motion leads by 1
+            for key, _ in sel.select():
+                data, _ = key.fileobj.recvfrom(2048)
+                for m in decode(mav, data):
+                    if m.get_type() == "LOCAL_POSITION_NED":
+                        telemetry.add(round(m.time_boot_ms / 50))
+                    elif m.get_type() == "DEBUG_FLOAT_ARRAY":
+                        signal.add(round(m.time_usec / 50_000))
+            while motion < periods and motion in telemetry and motion <= chaos + 1:
+                vehicle.sendto(mavlink.MAVLink_set_position_target_local_ned_message(
+                    (motion + 1) * 50, i + 1, 1, 1, 0b110000111111, 0, 0, 0, 0, 0, 0, 0.1, 0.2,
+                    0, 0, 0).pack(mav), vehicle_addr)
+                motion += 1
+            while chaos < periods and chaos in signal:
+                medium.sendto(mavlink.MAVLink_debug_float_array_message(
+                    (chaos + 1) * 50_000, b"CL_TX", i, zeros).pack(mav), medium_addr)
+                chaos += 1
 
 
 def _bound(port: int) -> socket.socket:
@@ -228,8 +237,8 @@ def _bound(port: int) -> socket.socket:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[5, 20])
-    parser.add_argument("--periods", type=int, default=600)
+    parser.add_argument("--sizes", type=int, nargs="*", default=[5, 20])
+    parser.add_argument("--periods", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--realtime", nargs="+", default=["20@100", "5@100", "20@20"],
                         metavar="N@HZ", help="real-time runs: N vehicles at HZ exchange")
@@ -249,8 +258,8 @@ def main() -> int:
         scenario = ring_scenario(count, work)
         ours, limit = [], []
         for r in range(args.repeats):
-            limit.append(limit_rate(count, args.periods, 45000))
-            ours.append(swarm_rate(scenario, args.periods, 34000, work / f"run-{count}-{r}")
+            limit.append(limit_rate(count, args.periods, 26000))
+            ours.append(swarm_rate(scenario, args.periods, 24000, work / f"run-{count}-{r}")
                         ["periods_per_s"])
         a, b = statistics.median(ours), statistics.median(limit)
         print(f"{count:>4} {a:>16.1f} {b:>16.1f} {a / b:>7.1%}", flush=True)
@@ -263,7 +272,7 @@ def main() -> int:
         for spec in args.realtime:
             count, rate = (int(v) for v in spec.split("@"))
             scenario = ring_scenario(count, work)
-            run = swarm_rate(scenario, 0, 34000, work / f"realtime-{spec}", realtime=True,
+            run = swarm_rate(scenario, 0, 24000, work / f"realtime-{spec}", realtime=True,
                              duration=args.realtime_duration, exchange=1.0 / rate)
             rt = run["summary"]["swarm"]["realtime"]
             missed = f"{rt['missed_deadlines']}/{rt['periods']}"
