@@ -524,8 +524,8 @@ class Plant:
         """Every vehicle's GLOBAL_POSITION_INT fields, converted once per simulation time
         (vectorized, as the in-process sampled mode converts them)."""
         if self.global_cache is None or self.global_cache[0] != self.sim:
-            self.global_cache = (self.sim, tuple(np.asarray(c, dtype=np.int64).tolist()
-                                                 for c in to_global(self.p, self.site)))
+            self.global_cache = (self.sim, tuple(column.tolist()  # int64 already
+                                                 for column in to_global(self.p, self.site)))
         return self.global_cache[1]
 
     def _obstacle_distance(self, i: int, t_ms: int):
