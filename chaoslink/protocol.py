@@ -115,10 +115,25 @@ class Endpoint:
 # --------------------------------------------------------------------------- chaos messages
 
 
+class ChaosArray(mavlink.MAVLink_debug_float_array_message):
+    """DEBUG_FLOAT_ARRAY, byte for byte as pymavlink packs it, only faster.
+
+    MAVLink 2 drops a payload's trailing zeros; pymavlink's generic ``_pack`` finds them
+    one byte at a time in Python, about 15 µs for a chaos message whose 58 floats are
+    mostly unused (one per message per period, on every link). ``bytes.rstrip`` finds
+    them in C and hands pymavlink a payload that has none left to drop.
+    """
+
+    def _pack(self, mav, crc_extra, payload, force_mavlink1=False):
+        if not force_mavlink1:
+            payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2 keeps one byte
+        return super()._pack(mav, crc_extra, payload, force_mavlink1)
+
+
 def chaos_tx(agent: int, t: float, h: float, sigma: float, sigma_valid: bool = True) -> Message:
     data = [0.0] * FLOATS
     data[0], data[1], data[2] = float(h), float(sigma), 1.0 if sigma_valid else 0.0
-    return mavlink.MAVLink_debug_float_array_message(time_us(t), TX, agent, data)
+    return ChaosArray(time_us(t), TX, agent, data)
 
 
 def chaos_rx(agent: int, t: float, r: float, sigma: np.ndarray | None = None,
@@ -130,7 +145,7 @@ def chaos_rx(agent: int, t: float, r: float, sigma: np.ndarray | None = None,
         data[1:1 + count] = [float(v) for v in sigma]
         if bearings is not None:
             data[1 + count:1 + 2 * count] = [float(v) for v in bearings]
-    return mavlink.MAVLink_debug_float_array_message(time_us(t), RX, agent, data)
+    return ChaosArray(time_us(t), RX, agent, data)
 
 
 def time_us(t: float) -> int:

@@ -3,6 +3,8 @@
 import math
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
 from chaoslink import protocol as pr
@@ -85,3 +87,23 @@ def test_non_finite_payloads_are_recognised():
     (good,) = pr.Endpoint(2).receive(a.encode(pr.chaos_tx(0, 0.0, 1.0, 1.0)))
     (bad,) = pr.Endpoint(2).receive(a.encode(pr.chaos_tx(0, 0.0, math.nan, 1.0)))
     assert pr.finite_values(good, 2) and not pr.finite_values(bad, 2)
+
+
+_floats = st.floats(width=32, allow_nan=False) | st.just(0.0)
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.lists(_floats, min_size=58, max_size=58), used=st.integers(0, 58),
+       seq=st.integers(0, 255), array_id=st.integers(0, 65535))
+def test_chaos_arrays_pack_byte_for_byte_as_pymavlink_does(data, used, seq, array_id):
+    """The faster trailing-zero cut gives pymavlink's own bytes (DEBUG_FLOAT_ARRAY's id,
+    350, exists only in MAVLink 2)."""
+    data = data[:used] + [0.0] * (58 - used)  # unused slots are zero, as on the wire
+    mav = mavlink.MAVLink(None, srcSystem=3, srcComponent=191)
+    ours = pr.ChaosArray(123_456, pr.TX, array_id, data)
+    stock = mavlink.MAVLink_debug_float_array_message(123_456, pr.TX, array_id, data)
+    mav.seq = seq
+    got = ours.pack(mav)
+    assert got == stock.pack(mav)
+    (back,) = pr.Endpoint(9).receive(ours.pack(mav))
+    assert list(back.data) == list(np.float32(data))
