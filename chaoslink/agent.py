@@ -449,49 +449,115 @@ def _prune(store: dict, k: int) -> None:
         del store[old]
 
 
+class AgentGroup:
+    """Several agents served by one process, each still its own MAVLink identity with its
+    own two links (named ``"I:vehicle"`` and ``"I:medium"`` for agent I). Nothing is
+    shared between them but the loop: what each computes is what it would alone."""
+
+    def __init__(self, agents: list[Agent]) -> None:
+        self.agents = {agent.i: agent for agent in agents}
+
+    @staticmethod
+    def _tagged(index: int, outgoing):
+        return [(f"{index}:{link}", data, peer) for link, data, peer in outgoing]
+
+    def deadline(self) -> float:
+        return min(agent.deadline() for agent in self.agents.values())
+
+    def done(self) -> bool:
+        return all(agent.done() for agent in self.agents.values())
+
+    def on_datagram(self, link: str, data: bytes, peer, now: float):
+        index, _, name = link.partition(":")
+        agent = self.agents[int(index)]
+        return self._tagged(agent.i, agent.on_datagram(name, data, peer, now))
+
+    def on_timer(self, now: float):
+        out = []
+        for agent in self.agents.values():
+            out.extend(self._tagged(agent.i, agent.on_timer(now)))
+        return out
+
+    def idle(self) -> None:
+        for agent in self.agents.values():
+            agent.idle()
+
+
+def _for_agent(template: str | None, index: int) -> str | None:
+    """A per-agent path: ``{id}`` in ``template`` is the agent index."""
+    return None if template is None else template.replace("{id}", str(index))
+
+
 def main(argv: list[str] | None = None) -> int:
-    """``chaoslink agent``: one agent process."""
+    """``chaoslink agent``: the agent of one vehicle, or of several in one process (each
+    ``--id`` with its own ``--vehicle``)."""
     from .recording import AgentPart
     from .transport import TransportError, open_transport, serve_process
     from .vehicle import ADAPTERS
 
     parser = argparse.ArgumentParser(prog="chaoslink agent",
-                                     description="the agent of one vehicle")
-    parser.add_argument("--vehicle", required=True, help="udpout:HOST:PORT, tcp:..., /dev/tty...")
+                                     description="the agent of one vehicle (or several)")
+    parser.add_argument("--vehicle", required=True, action="append",
+                        help="udpout:HOST:PORT, tcp:..., /dev/tty...; once per --id")
     parser.add_argument("--medium", required=True, help="the channel emulator's address")
     parser.add_argument("--scenario", required=True)
-    parser.add_argument("--id", type=int, required=True, help="agent index (sysid = id + 1)")
+    parser.add_argument("--id", type=int, required=True, action="append",
+                        help="agent index (sysid = id + 1); repeat it, each with its "
+                             "--vehicle, to serve several agents in one process")
     parser.add_argument("--overrides", default="{}")
     parser.add_argument("--realtime", action="store_true")
     parser.add_argument("--time-scale", type=float, default=1.0)
     parser.add_argument("--autopilot", choices=sorted(ADAPTERS),
                         help="override the adapter chosen from HEARTBEAT")
-    parser.add_argument("--record")
+    parser.add_argument("--record", help="recording part ({id}: the agent index)")
     parser.add_argument("--recording-id", default="")
-    parser.add_argument("--tlog")
-    parser.add_argument("--stats", help="write real-time figures (latency, missed) as JSON")
+    parser.add_argument("--tlog", help="the vehicle link's telemetry log ({id}: the index)")
+    parser.add_argument("--stats", help="write real-time figures (latency, missed) as JSON "
+                                        "({id}: the agent index)")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format=f"agent {args.id} %(levelname)s %(message)s")
+    if len(args.id) != len(args.vehicle):
+        parser.error(f"{len(args.id)} --id but {len(args.vehicle)} --vehicle "
+                     "(fix: one --vehicle per --id, in the same order)")
+    if len(set(args.id)) != len(args.id):
+        parser.error(f"an --id given twice in {args.id} (each agent is its own vehicle)")
+    several = len(args.id) > 1
+    for option in ("record", "tlog", "stats"):
+        template = getattr(args, option)
+        if several and template is not None and "{id}" not in template:
+            parser.error(f"--{option} {template}: one file for {len(args.id)} agents "
+                         f"(fix: put {{id}} in the path, e.g. agent-{{id}}.{option})")
+    name = f"agent {args.id[0]}" if not several else f"agents {','.join(map(str, args.id))}"
+    logging.basicConfig(level=logging.INFO, format=f"{name} %(levelname)s %(message)s")
     scenario = load_scenario(args.scenario, json.loads(args.overrides))
-    tlog = open(args.tlog, "ab") if args.tlog else None  # noqa: SIM115  flushed in idle()
-    part = AgentPart(args.record, args.recording_id, args.id) if args.record else None
-    agent = Agent(scenario, args.id, lockstep=not args.realtime, time_scale=args.time_scale,
-                  adapter=ADAPTERS[args.autopilot] if args.autopilot else None, tlog=tlog,
-                  part=part)
-    transports = {"vehicle": open_transport(args.vehicle), "medium": open_transport(args.medium)}
+    adapter = ADAPTERS[args.autopilot] if args.autopilot else None
+    agents, files, transports = [], [], {}
     try:
-        serve_process(agent, transports)
+        for index, vehicle in zip(args.id, args.vehicle, strict=True):
+            tlog_path = _for_agent(args.tlog, index)
+            record = _for_agent(args.record, index)
+            tlog = open(tlog_path, "ab") if tlog_path else None  # noqa: SIM115  flushed in idle()
+            part = AgentPart(record, args.recording_id, index) if record else None
+            files.extend(f for f in (part, tlog) if f is not None)
+            agents.append(Agent(scenario, index, lockstep=not args.realtime,
+                                time_scale=args.time_scale, adapter=adapter, tlog=tlog,
+                                part=part))
+            transports[f"{index}:vehicle"] = open_transport(vehicle)
+            transports[f"{index}:medium"] = open_transport(args.medium)
+        service = AgentGroup(agents)
+        serve_process(service, transports)
     except TransportError as exc:
         log.error("link lost: %s", exc)
         return 4
     finally:
-        if part is not None:
-            part.close()
-        if tlog is not None:
-            tlog.close()
-        if args.stats:
-            Path(args.stats).write_text(json.dumps(agent.stats()), encoding="utf-8")
-    return 0 if agent.done() else 3
+        for f in files:
+            f.close()
+        for transport in transports.values():
+            transport.close()
+        for agent in agents:
+            stats = _for_agent(args.stats, agent.i)
+            if stats:
+                Path(stats).write_text(json.dumps(agent.stats()), encoding="utf-8")
+    return 0 if agents and all(agent.done() for agent in agents) else 3
 
 
 if __name__ == "__main__":

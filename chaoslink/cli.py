@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 import time
@@ -10,8 +11,17 @@ from pathlib import Path
 
 from .errors import ChaoslinkError
 
+PARTS = {"agent": ("chaoslink.agent", "run one vehicle's agent (or several)"),
+         "medium": ("sitl.medium", "run the channel emulator alone"),
+         "plant": ("sitl.plant", "run the SITL plant alone")}
+
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in PARTS:
+        # each part parses its own options: argparse's REMAINDER would take a leading
+        # --option of the part's for one of ours
+        return importlib.import_module(PARTS[argv[0]][0]).main(argv[1:])
     parser = _parser()
     args = parser.parse_args(argv)
     try:
@@ -22,6 +32,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("chaoslink: interrupted", file=sys.stderr)
         return 130
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: must be at least 1")
+    return value
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -113,15 +130,14 @@ def _parser() -> argparse.ArgumentParser:
                        "<seed>-swarm)")
     swarm.add_argument("--keep-parts", action="store_true",
                        help="keep each process's recording part beside the merged recording")
+    swarm.add_argument("--agents-per-process", type=_positive_int, default=1, metavar="K",
+                       help="serve K agents in each agent process (default 1: one process "
+                            "per vehicle); each keeps its own sysid and links")
     swarm.add_argument("--no-progress", action="store_true")
     swarm.set_defaults(handler=_swarm)
 
-    for name, module, text in (("agent", "chaoslink.agent", "run one vehicle's agent"),
-                               ("medium", "sitl.medium", "run the channel emulator alone"),
-                               ("plant", "sitl.plant", "run the SITL plant alone")):
-        part = sub.add_parser(name, help=text, add_help=False)
-        part.add_argument("rest", nargs=argparse.REMAINDER)
-        part.set_defaults(handler=_part, module=module)
+    for name, (_module, text) in PARTS.items():  # dispatched in main(): listed for --help
+        sub.add_parser(name, help=text, add_help=False)
 
     insp = sub.add_parser("inspect", help="read a run back from its recording and summarize it")
     insp.add_argument("run", type=Path, help="run directory or .rrd file")
@@ -198,7 +214,8 @@ def _swarm(args: argparse.Namespace) -> int:
                          personality=args.personality, base_port=args.base_port,
                          medium_port=args.medium_port, loss=args.loss, latency=args.latency,
                          jitter=args.jitter, duplicate=args.duplicate,
-                         keep_parts=args.keep_parts)
+                         keep_parts=args.keep_parts,
+                         agents_per_process=args.agents_per_process)
 
     def announce(plan) -> None:
         table = Table(title=f"{base.name}: {len(plan.vehicles)} vehicles, channel emulator on "
@@ -233,12 +250,6 @@ def _swarm(args: argparse.Namespace) -> int:
     print(f"open it    {_rerun_command()} {result.recording}")
     print(f"wall time  {result.wall_time:.1f} s ({channel['clock']})")
     return 0
-
-
-def _part(args: argparse.Namespace) -> int:
-    import importlib
-
-    return importlib.import_module(args.module).main(args.rest)
 
 
 def _rerun_command() -> str:

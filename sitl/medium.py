@@ -397,7 +397,8 @@ def main(argv: list[str] | None = None) -> int:
     from chaoslink.transport import UdpTransport, parse, serve_process
     from sitl.plant import port_of
 
-    parser = argparse.ArgumentParser(description="chaoslink channel emulator")
+    parser = argparse.ArgumentParser(prog="chaoslink medium",
+                                     description="chaoslink channel emulator")
     parser.add_argument("--scenario", required=True)
     parser.add_argument("--overrides", default="{}")
     parser.add_argument("--listen", default="udpin:127.0.0.1:14610",

@@ -559,7 +559,7 @@ def main(argv: list[str] | None = None) -> int:
     from chaoslink.recording import PlantPart
     from chaoslink.transport import UdpTransport, parse, serve_process
 
-    parser = argparse.ArgumentParser(description="chaoslink SITL plant")
+    parser = argparse.ArgumentParser(prog="chaoslink plant", description="chaoslink SITL plant")
     parser.add_argument("--scenario", required=True)
     parser.add_argument("--overrides", default="{}")
     parser.add_argument("--host", default="127.0.0.1")

@@ -8,6 +8,8 @@ duplicate system ids or ports already taken, prints the connection table, starts
     plant    python -m sitl.plant     vehicle i on udpin:HOST:BASE+10i, sysid i+1
     medium   python -m sitl.medium    agents on udpin:HOST:BASE+10N; udpout to each vehicle
     agent i  python -m chaoslink.agent  udpout to vehicle i and to the medium
+             (``agents_per_process`` > 1: consecutive agents share one process, each
+             still its own sysid and its own two links)
 
 and supervises them: the medium reports its progress on stdout; the run ends when
 the medium and every agent have finished (then the plant is stopped). Ctrl-C or
@@ -146,6 +148,7 @@ class Options:
     duplicate: float = 0.0
     stall_timeout: float = 60.0
     keep_parts: bool = False
+    agents_per_process: int = 1
 
 
 @dataclass
@@ -210,20 +213,32 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
                                       "--record", str(parts / "medium.rrd"),
                                       "--stats", str(out / "channel.json"), "--progress"],
                       logs / "medium.log")]
-    for s in the_plan.vehicles:
-        children.append(Child(f"agent {s.index}", py + [
-            "chaoslink.agent", *common, *clock, "--id", str(s.index),
-            "--vehicle", f"udpout:{host}:{s.port}",
+    for group in agent_groups(the_plan, options.agents_per_process):
+        first = group[0].index
+        vehicles = [arg for s in group
+                    for arg in ("--id", str(s.index), "--vehicle", f"udpout:{host}:{s.port}")]
+        name = f"agent {first}" if len(group) == 1 else \
+            f"agents {first}-{group[-1].index}"
+        children.append(Child(name, py + [
+            "chaoslink.agent", *common, *clock, *vehicles,
             "--medium", f"udpout:{host}:{the_plan.medium_port}",
-            "--record", str(parts / f"agent-{s.index}.rrd"),
-            "--tlog", str(out / f"vehicle-{s.index}.tlog"),
-            "--stats", str(parts / f"agent-{s.index}.json")], logs / f"agent-{s.index}.log"))
+            "--record", str(parts / "agent-{id}.rrd"),
+            "--tlog", str(out / "vehicle-{id}.tlog"),
+            "--stats", str(parts / "agent-{id}.json")], logs / f"agent-{first}.log"))
     started = time.monotonic()
     supervisor = _Supervisor(children, options.stall_timeout, progress)
     supervisor.run()
     wall = time.monotonic() - started
     return _collect(scenario, scenario_arg, overrides, out, recording_id, options, the_plan,
                     children, wall)
+
+
+def agent_groups(the_plan: Plan, per_process: int) -> list[tuple[Slot, ...]]:
+    """The vehicles whose agents share a process: consecutive runs of ``per_process``."""
+    if per_process < 1:
+        raise SwarmError(f"--agents-per-process {per_process}: must be at least 1")
+    slots = the_plan.vehicles
+    return [slots[k:k + per_process] for k in range(0, len(slots), per_process)]
 
 
 def _warm_kernel(scenario) -> None:
@@ -396,6 +411,7 @@ def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_
         "vehicles": [{"index": s.index, "sysid": s.sysid, "port": s.port}
                      for s in the_plan.vehicles],
         "medium_port": the_plan.medium_port,
+        "agent_processes": len(agent_groups(the_plan, options.agents_per_process)),
         "tlogs": sorted(p.name for p in out.glob("*.tlog")),
     }
     if options.realtime:

@@ -86,3 +86,16 @@ def test_stability_map_renders_and_caches(tmp_path):
     assert first.returncode == 0, first.stderr
     assert (tmp_path / "map.png").stat().st_size > 10_000
     assert len(list((tmp_path / "chaoslink").glob("stability-*.npz"))) == 1
+
+
+def test_one_agent_process_for_several_vehicles_refuses_ambiguous_arguments(tmp_path):
+    base = ["agent", "--scenario", "static-five", "--medium", "udpout:127.0.0.1:9"]
+    out = _run(*base, "--id", "0", "--id", "1", "--vehicle", "udpout:127.0.0.1:9")
+    assert out.returncode == 2 and "2 --id but 1 --vehicle" in out.stderr
+    two = ["--id", "0", "--vehicle", "udpout:127.0.0.1:9", "--id", "1", "--vehicle",
+           "udpout:127.0.0.1:19"]
+    out = _run(*base, *two, "--tlog", str(tmp_path / "vehicle.tlog"))
+    assert out.returncode == 2 and "put {id} in the path" in out.stderr
+    out = _run(*base, *two[:4], *two[:4])
+    assert out.returncode == 2 and "given twice" in out.stderr
+    assert not list(tmp_path.iterdir())  # refused before any file was opened

@@ -11,14 +11,14 @@ import pytest
 from bus import Bus
 from pymavlink.dialects.v20 import ardupilotmega
 
-from chaoslink.agent import Agent
+from chaoslink.agent import Agent, AgentGroup
 from chaoslink.runs import load_scenario
 from chaoslink.simulate import simulate
 from sitl.medium import Medium
 from sitl.plant import Plant
 
 
-def _swarm(scenario, personality="px4", tap=None):
+def _swarm(scenario, personality="px4", tap=None, per_process=None):
     bus = Bus()
     bus.tap = tap
     plant = Plant(scenario, personality=personality, clock_start=0.0)
@@ -27,9 +27,15 @@ def _swarm(scenario, personality="px4", tap=None):
     bus.add("plant", plant)
     bus.add("medium", medium)
     for i, agent in enumerate(agents):
-        bus.add(f"agent{i}", agent)
-        bus.connect((f"agent{i}", "vehicle"), ("plant", f"vehicle-{i}"))
-        bus.connect((f"agent{i}", "medium"), ("medium", "agents"))
+        if per_process is None:
+            bus.add(f"agent{i}", agent)
+            name, prefix = f"agent{i}", ""
+        else:  # AgentGroup's link names, "I:vehicle" and "I:medium"
+            name, prefix = f"group{i // per_process}", f"{i}:"
+            if i % per_process == 0:
+                bus.add(name, AgentGroup(agents[i:i + per_process]))
+        bus.connect((name, f"{prefix}vehicle"), ("plant", f"vehicle-{i}"))
+        bus.connect((name, f"{prefix}medium"), ("medium", "agents"))
         bus.connect(("medium", f"vehicle-{i}"), ("plant", f"vehicle-{i}"))
     bus.run(lambda: all(a.done() for a in agents) and medium.finished, max_time=300)
     return bus, plant, medium, agents
@@ -50,6 +56,19 @@ def test_lockstep_services_equal_the_in_process_sampled_run(name, personality):
     assert np.array_equal(x, trace.x) and np.array_equal(sigma, trace.sigma)
     assert plant.tick == plant.ticks_total == 100
 
+
+@pytest.mark.parametrize("per_process", [2, 5])
+def test_agents_sharing_a_process_compute_what_each_computes_alone(per_process):
+    scenario = load_scenario("five-robots", {"duration": 5.0, "coupling": "sampled",
+                                             "exchange_period": 0.05, "record_interval": 0.5})
+    bus, _, medium, agents = _swarm(scenario, "ardupilot", per_process=per_process)
+    trace = simulate(scenario)
+    groups = [s for s in bus.services.values() if isinstance(s, AgentGroup)]
+    assert len(groups) == -(-5 // per_process) and all(g.done() for g in groups)
+    x = np.array([a.samples.x for a in agents]).transpose(1, 0, 2)
+    sigma = np.array([a.samples.sigma for a in agents]).T
+    assert np.array_equal(x, trace.x) and np.array_equal(sigma, trace.sigma)
+    assert medium.finished
 
 
 @pytest.mark.parametrize("name", ["five-robots", "formation"])

@@ -190,7 +190,7 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
-def _start(tmp_path, *extra):
+def _start(tmp_path, *extra, processes=7):
     process = subprocess.Popen([*CLI, "swarm", "static-five", "--duration", "100000",
                                 "--base-port", str(next(PORTS)), "--out", str(tmp_path),
                                 "--no-progress", *extra],
@@ -198,7 +198,7 @@ def _start(tmp_path, *extra):
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         kids = _children(process.pid)
-        if len(kids) == 7 and (tmp_path / "parts" / "agent-4.rrd").exists():
+        if len(kids) == processes and (tmp_path / "parts" / "agent-4.rrd").exists():
             time.sleep(3.0)  # running: past the handshake
             return process, _children(process.pid)
         time.sleep(0.2)
@@ -210,14 +210,41 @@ def _name_of(pid: int) -> str:
     return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
 
 
-def test_a_dead_child_stops_the_swarm_and_is_named(tmp_path):
-    process, kids = _start(tmp_path)
-    victim = next(k for k in kids if "--id 2" in _name_of(k))
+@pytest.mark.parametrize("per_process, processes, name", [(1, 7, "agent 2"),
+                                                          (2, 5, "agents 2-3")])
+def test_a_dead_child_stops_the_swarm_and_is_named(tmp_path, per_process, processes, name):
+    process, kids = _start(tmp_path, "--agents-per-process", str(per_process),
+                           processes=processes)
+    victim = next(k for k in kids if "--id 2 " in _name_of(k))
     os.kill(victim, signal.SIGKILL)
     _, stderr = process.communicate(timeout=60)
     assert process.returncode == 1
-    assert f"agent 2 (pid {victim}) exited with code -9" in stderr
+    assert f"{name} (pid {victim}) exited with code -9" in stderr
     assert not any(_alive(k) for k in kids)
+
+
+def test_agents_sharing_a_process_fly_the_same_run(tmp_path):
+    """Two agents per process (three agent processes for five vehicles): each is still its
+    own MAVLink identity with its own tlog, and the run is the in-process one."""
+    overrides = {"duration": 20.0, "coupling": "sampled", "exchange_period": 0.05}
+    result = _swarm("static-five", "--duration", "20", "--exchange-period", "0.05",
+                    "--agents-per-process", "2", "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr[-3000:]
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["swarm"]["agent_processes"] == 3
+    assert s["swarm"]["tlogs"] == [f"vehicle-{i}.tlog" for i in range(5)]
+    samples = read(tmp_path / "static-five.rrd").samples
+    trace = simulate(load_scenario("static-five", overrides))
+    assert samples.x.shape == trace.x.shape == (201, 5, 3)
+    assert np.max(np.abs(samples.x - trace.x)) <= 1e-9
+    assert np.max(np.abs(samples.sigma - trace.sigma)) <= 1e-9
+    for i in (0, 3):
+        log = mavutil.mavlink_connection(str(tmp_path / f"vehicle-{i}.tlog"))
+        sources = set()
+        while (m := log.recv_match()) is not None:
+            sources.add((m.get_srcSystem(), m.get_srcComponent()))
+        log.close()
+        assert sources == {(i + 1, 1), (i + 1, 191)}  # its vehicle and its own agent only
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])

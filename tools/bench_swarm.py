@@ -81,13 +81,14 @@ n0 = 1.0
 
 def swarm_rate(scenario: Path, periods: int, base_port: int, out: Path,
                realtime: bool = False, duration: float | None = None,
-               exchange: float = 0.05) -> dict:
+               exchange: float = 0.05, per_process: int = 1) -> dict:
     from sitl import swarm as sw
 
     duration = duration if duration is not None else periods * exchange
     overrides = {"duration": duration, "coupling": "sampled", "exchange_period": exchange}
     marks: list[tuple[float, int]] = []
-    options = sw.Options(realtime=realtime, time_scale=1.0, base_port=base_port)
+    options = sw.Options(realtime=realtime, time_scale=1.0, base_port=base_port,
+                         agents_per_process=per_process)
     result = sw.run(str(scenario), overrides, out, options,
                     progress=lambda tick, total: marks.append((time.perf_counter(), tick)))
     steady = [(t, k) for t, k in marks if k >= 50]
@@ -128,7 +129,11 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
     def decode(mav, data):
         return [mav.decode(bytearray(data))]  # one whole frame per datagram: pymavlink's fastest path
 
-    zeros = [0.0] * 58
+    # ChaosArray: pymavlink's bytes, by the swarm's pack path
+    from chaoslink.protocol import ChaosArray
+
+    # the swarm's layouts: CL_TX carries H, σ and a flag; CL_RX r (no relay in a ring)
+    tx_data, rx_data = [0.5, 32.0, 1.0] + [0.0] * 55, [0.25] + [0.0] * 57
     if role == "plant":
         socks = [_bound(base_port + 10 * i) for i in range(count)]
         mavs = [endpoint(i + 1) for i in range(count)]
@@ -187,8 +192,8 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                         else:
                             fixes[(key.data, round(m.time_boot_ms / 50))] = m.lat
             for i in range(count):
-                agents_sock.sendto(mavlink.MAVLink_debug_float_array_message(
-                    k * 50_000, b"CL_RX", i, zeros).pack(mav), addr[i])
+                agents_sock.sendto(ChaosArray(
+                    k * 50_000, b"CL_RX", i, rx_data).pack(mav), addr[i])
     else:
         i = int(role[5:])
         mav = endpoint(i + 1)
@@ -200,8 +205,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
         vehicle_addr, medium_addr = (HOST, base_port + 10 * i), (HOST, medium_port)
         vehicle.sendto(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3).pack(mav),
                        vehicle_addr)
-        medium.sendto(mavlink.MAVLink_debug_float_array_message(0, b"CL_TX", i, zeros)
-                      .pack(mav), medium_addr)
+        medium.sendto(ChaosArray(0, b"CL_TX", i, tx_data).pack(mav), medium_addr)
         sel = selectors.DefaultSelector()
         sel.register(vehicle, selectors.EVENT_READ)
         sel.register(medium, selectors.EVENT_READ)
@@ -221,8 +225,8 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                     0, 0, 0).pack(mav), vehicle_addr)
                 motion += 1
             while chaos < periods and chaos in signal:
-                medium.sendto(mavlink.MAVLink_debug_float_array_message(
-                    (chaos + 1) * 50_000, b"CL_TX", i, zeros).pack(mav), medium_addr)
+                medium.sendto(ChaosArray(
+                    (chaos + 1) * 50_000, b"CL_TX", i, tx_data).pack(mav), medium_addr)
                 chaos += 1
 
 
@@ -240,8 +244,10 @@ def main() -> int:
     parser.add_argument("--sizes", type=int, nargs="*", default=[5, 20])
     parser.add_argument("--periods", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--realtime", nargs="+", default=["20@100", "5@100", "20@20"],
-                        metavar="N@HZ", help="real-time runs: N vehicles at HZ exchange")
+    parser.add_argument("--realtime", nargs="+",
+                        default=["20@100", "20@100x10", "5@100", "20@20"], metavar="N@HZ[xK]",
+                        help="real-time runs: N vehicles at HZ exchange (xK: K agents per "
+                             "agent process; default 1, one process per vehicle)")
     parser.add_argument("--realtime-duration", type=float, default=30.0)
     parser.add_argument("--skip-realtime", action="store_true")
     parser.add_argument("--role", nargs=5, help=argparse.SUPPRESS)
@@ -267,16 +273,19 @@ def main() -> int:
         print(f"\nreal time (time scale 1, {args.realtime_duration:g} s each): "
               "agent → medium → agent latency over every period of every agent; a missed "
               "deadline is a period whose r was not in half a period after it was due")
-        print(f"{'N':>4} {'Hz':>5} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} "
-              f"{'missed':>14} {'overruns':>9} {'held':>6}")
+        print(f"{'N':>4} {'Hz':>5} {'agents/proc':>11} {'p50 ms':>8} {'p99 ms':>8} "
+              f"{'max ms':>8} {'missed':>14} {'overruns':>9} {'held':>6}")
         for spec in args.realtime:
-            count, rate = (int(v) for v in spec.split("@"))
+            count, _, rest = spec.partition("@")
+            rate, _, per = rest.partition("x")
+            count, rate, per = int(count), int(rate), int(per or 1)
             scenario = ring_scenario(count, work)
             run = swarm_rate(scenario, 0, 24000, work / f"realtime-{spec}", realtime=True,
-                             duration=args.realtime_duration, exchange=1.0 / rate)
+                             duration=args.realtime_duration, exchange=1.0 / rate,
+                             per_process=per)
             rt = run["summary"]["swarm"]["realtime"]
             missed = f"{rt['missed_deadlines']}/{rt['periods']}"
-            print(f"{count:>4} {rate:>5} {rt['latency_ms_p50']:>8.2f} "
+            print(f"{count:>4} {rate:>5} {per:>11} {rt['latency_ms_p50']:>8.2f} "
                   f"{rt['latency_ms_p99']:>8.2f} {rt['latency_ms_max']:>8.2f} {missed:>14} "
                   f"{rt['overruns']:>9} {rt['held_periods']:>6}", flush=True)
     return 0
