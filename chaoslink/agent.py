@@ -541,10 +541,10 @@ def main(argv: list[str] | None = None) -> int:
             agents.append(Agent(scenario, index, lockstep=not args.realtime,
                                 time_scale=args.time_scale, adapter=adapter, tlog=tlog,
                                 part=part))
-            transports[f"{index}:vehicle"] = open_transport(vehicle)
-            transports[f"{index}:medium"] = open_transport(args.medium)
-        service = AgentGroup(agents)
-        serve_process(service, transports)
+            prefix = f"{index}:" if several else ""  # one agent: its own links, no group
+            transports[f"{prefix}vehicle"] = open_transport(vehicle)
+            transports[f"{prefix}medium"] = open_transport(args.medium)
+        serve_process(AgentGroup(agents) if several else agents[0], transports)
     except TransportError as exc:
         log.error("link lost: %s", exc)
         return 4
