@@ -6,8 +6,12 @@ The agent flies its vehicle exactly as it would a real autopilot (through
 :mod:`chaoslink.vehicle`'s adapter, chosen from the vehicle's HEARTBEAT):
 
     waiting   → heartbeat seen       → configuring (ask LOCAL_POSITION_NED and, with a
-                                        range finder, OBSTACLE_DISTANCE every period)
-    configuring → first position     → arming (MAV_CMD_COMPONENT_ARM_DISARM, repeated)
+                                        range finder, OBSTACLE_DISTANCE every period; ask
+                                        HOME_POSITION)
+    configuring → a position and home → arming (MAV_CMD_COMPONENT_ARM_DISARM, repeated
+                                        until accepted: autopilots set home once their
+                                        estimator has a position, and refuse to arm
+                                        before — ArduPilot's "Need Position Estimate")
     arming    → HEARTBEAT armed      → prestreaming (PX4: setpoints for 1 s) → moding
     moding    → HEARTBEAT in GUIDED/OFFBOARD → flying
 
@@ -100,6 +104,8 @@ class Agent:
         self.forced_adapter = adapter is not None
         self.state = "waiting"
         self.heartbeat = None
+        self.statustexts: set[str] = set()
+        self.home = None  # the vehicle's HOME_POSITION: it has a position estimate
         self.tick = 0         # the chaos half: the period whose r is awaited
         self.motion_tick = 0  # the motion half: the period whose setpoint is next
         self.motion_needs_r = self.setup.kind == "formation"
@@ -187,6 +193,18 @@ class Agent:
                                                 np.array([[message.vy, message.vx]]))
             if self.state == "configuring":
                 return self._advance_state(now)
+        if kind == "HOME_POSITION":
+            self.home = message
+            if self.state == "configuring":
+                return self._advance_state(now)
+            return []
+        if kind == "STATUSTEXT":  # why the autopilot refused something: said once
+            text = message.text if isinstance(message.text, str) else \
+                bytes(message.text).decode(errors="replace")
+            if text not in self.statustexts:
+                self.statustexts.add(text)
+                log.warning("agent %d: vehicle %d says %r", self.i, self.sysid, text)
+            return []
         if kind == "OBSTACLE_DISTANCE":
             self.scans[self._tick_of_ms(message.time_usec / 1000.0)] = self._ranges(message)
         return []
@@ -202,8 +220,8 @@ class Agent:
         if self.state == "waiting" and hb is not None:
             self.state = "configuring"
             return self._configure()
-        if self.state == "configuring" and self.telemetry:
-            self.state = "arming"
+        if self.state == "configuring" and self.telemetry and self.home is not None:
+            self.state = "arming"  # a position estimate: home is set on it
         if self.state == "arming" and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
             self.state = "prestreaming"
             self.prestream_until = now + self.adapter.prestream
@@ -231,6 +249,9 @@ class Agent:
                                  mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE, scan))
         for unused in (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_ATTITUDE):
             out.append(self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, unused, -1.0))
+        if self.home is None:  # autopilots set home once their estimator has a position
+            out.append(self._command(mavlink.MAV_CMD_REQUEST_MESSAGE,
+                                     mavlink.MAVLINK_MSG_ID_HOME_POSITION))
         return out
 
     def _retry(self, now: float):

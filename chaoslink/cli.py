@@ -115,6 +115,12 @@ def _parser() -> argparse.ArgumentParser:
                        help="with --realtime: simulation units per wall-clock second")
     swarm.add_argument("--personality", choices=["px4", "ardupilot"], default="px4",
                        help="how the SITL vehicles behave as autopilots")
+    swarm.add_argument("--frame", choices=["copter", "rover"], default="copter",
+                       help="what the SITL vehicles say they are (ArduPilot: GUIDED is 4 "
+                            "on a copter, 15 on a rover)")
+    swarm.add_argument("--position-delay", type=float, default=0.0, metavar="S",
+                       help="SITL vehicles get a position estimate S s after boot; until "
+                            "then they refuse to arm, as autopilots waiting for GPS do")
     swarm.add_argument("--base-port", type=int, default=14560,
                        help="vehicle i listens on BASE + 10 i (default 14560)")
     swarm.add_argument("--medium-port", type=int, help="the channel emulator's port "
@@ -211,7 +217,8 @@ def _swarm(args: argparse.Namespace) -> int:
     seed = overrides.get("seed", base.seed)
     out = args.out or Path("runs") / f"{base.name}-{seed}-swarm"
     options = sw.Options(realtime=args.realtime, time_scale=args.time_scale,
-                         personality=args.personality, base_port=args.base_port,
+                         personality=args.personality, frame=args.frame,
+                         position_delay=args.position_delay, base_port=args.base_port,
                          medium_port=args.medium_port, loss=args.loss, latency=args.latency,
                          jitter=args.jitter, duplicate=args.duplicate,
                          keep_parts=args.keep_parts,

@@ -43,9 +43,13 @@ class Adapter:
     prestream: float = 0.0    # seconds of setpoints required before follow_mode
     setpoint_timeout: float = 3.0  # seconds without a setpoint before the vehicle holds
 
+    @property
+    def px4(self) -> bool:
+        return self.autopilot == mavlink.MAV_AUTOPILOT_PX4
+
     def set_mode(self) -> tuple[float, float, float]:
         """COMMAND_LONG MAV_CMD_DO_SET_MODE params 1-3 for the follow mode."""
-        if self.name == "px4":
+        if self.px4:
             return float(CUSTOM), float((self.follow_mode >> 16) & 0xFF), \
                 float((self.follow_mode >> 24) & 0xFF)
         return float(CUSTOM), float(self.follow_mode), 0.0
@@ -54,7 +58,7 @@ class Adapter:
         """custom_mode requested by a DO_SET_MODE command (None if not a custom mode)."""
         if not int(p1) & CUSTOM:
             return None
-        if self.name == "px4":
+        if self.px4:
             return px4_mode(int(p2), int(p3))
         return int(p2)
 
@@ -64,11 +68,36 @@ class Adapter:
 
 PX4 = Adapter("px4", mavlink.MAV_AUTOPILOT_PX4, follow_mode=px4_mode(6),
               hold_mode=px4_mode(4, 3), prestream=1.0, setpoint_timeout=0.5)
+# ArduPilot numbers its modes per vehicle: GUIDED is 4 on Copter, 15 on Rover and Plane;
+# the hold is LOITER (Copter 5, Plane 12) or HOLD (Rover 4)
 ARDUPILOT = Adapter("ardupilot", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, follow_mode=4,
                     hold_mode=5, setpoint_timeout=3.0)
-ADAPTERS = {"px4": PX4, "ardupilot": ARDUPILOT}
+ARDUPILOT_ROVER = Adapter("ardupilot-rover", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                          follow_mode=15, hold_mode=4, setpoint_timeout=3.0)
+ARDUPILOT_PLANE = Adapter("ardupilot-plane", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                          follow_mode=15, hold_mode=12, setpoint_timeout=3.0)
+ADAPTERS = {a.name: a for a in (PX4, ARDUPILOT, ARDUPILOT_ROVER, ARDUPILOT_PLANE)}
+
+ROVER_TYPES = {mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_TYPE_SURFACE_BOAT}
+PLANE_TYPES = {mavlink.MAV_TYPE_FIXED_WING}
+# what a SITL vehicle reports as HEARTBEAT.type
+FRAMES = {"copter": mavlink.MAV_TYPE_QUADROTOR, "rover": mavlink.MAV_TYPE_GROUND_ROVER}
 
 
 def adapter_for(heartbeat) -> Adapter:
-    """The adapter matching a vehicle's HEARTBEAT (PX4 unless it says ArduPilot)."""
-    return ARDUPILOT if heartbeat.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA else PX4
+    """The adapter matching a vehicle's HEARTBEAT: PX4 unless it says ArduPilot, and for
+    ArduPilot the firmware its vehicle type runs (Rover and Plane number GUIDED 15)."""
+    if heartbeat.autopilot != mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return PX4
+    if heartbeat.type in ROVER_TYPES:
+        return ARDUPILOT_ROVER
+    if heartbeat.type in PLANE_TYPES:
+        return ARDUPILOT_PLANE
+    return ARDUPILOT
+
+
+def personality_adapter(personality: str, frame: str = "copter") -> Adapter:
+    """The adapter a SITL vehicle of ``personality`` and ``frame`` implements."""
+    if personality == "ardupilot" and frame == "rover":
+        return ARDUPILOT_ROVER
+    return ADAPTERS[personality]

@@ -9,8 +9,13 @@ that sends to it — its agent, the channel emulator, a ground station. Towards 
 behaves like an autopilot:
 
 * HEARTBEAT at 1 Hz with the personality's autopilot id and custom-mode encoding
-  (``px4``: OFFBOARD is main mode 6, hold AUTO_LOITER; ``ardupilot``: GUIDED 4, LOITER 5);
+  (``px4``: OFFBOARD is main mode 6, hold AUTO_LOITER; ``ardupilot``: GUIDED 4, LOITER 5
+  on a copter frame, GUIDED 15, HOLD 4 on a rover) and the frame's type;
   SYS_STATUS, EXTENDED_SYS_STATE and HOME_POSITION on the wall clock;
+* a position estimate ``position_delay`` s after boot (an EKF waiting for GPS): before
+  it no HOME_POSITION (home is set on it) and arming is refused (COMMAND_ACK FAILED and
+  the autopilot's STATUSTEXT, ArduPilot's "PreArm: Need Position Estimate"); position
+  telemetry streams from boot, as the AHRS's does;
 * LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ATTITUDE and OBSTACLE_DISTANCE (the range
   finder, 72 sectors) on the simulation clock, each at an interval a peer can set with
   MAV_CMD_SET_MESSAGE_INTERVAL, or once with MAV_CMD_REQUEST_MESSAGE (in lockstep, param3 = 1
@@ -52,13 +57,14 @@ from chaoslink.protocol import Endpoint
 from chaoslink.runs import load_scenario
 from chaoslink.simulate import prepare
 from chaoslink.vehicle import (
-    ADAPTERS,
     ARMED,
     CUSTOM,
+    FRAMES,
     IGNORE_ACCEL,
     IGNORE_POSITION,
     IGNORE_VELOCITY,
     Adapter,
+    personality_adapter,
 )
 from chaoslink.wire import SECTORS, ranges_to_cm, sector_of_ray, to_global
 
@@ -73,6 +79,14 @@ SIM_STREAMS = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.1,
                mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
                mavlink.MAVLINK_MSG_ID_ATTITUDE: 0.1,
                mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: 0.1}
+
+PERSONALITIES = ("px4", "ardupilot")
+# what each autopilot says when it refuses to arm without a position estimate (ArduPilot's
+# pre-arm text; PX4's commander words it its own way, this is close)
+NO_POSITION = {"ardupilot": "PreArm: Need Position Estimate",
+               "px4": "Arming denied: no valid position estimate"}
+# sent only once the estimate is good (ArduPilot sets home on it): what the agent waits for
+POSITION_MESSAGES = {mavlink.MAVLINK_MSG_ID_HOME_POSITION}
 
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
@@ -131,7 +145,8 @@ class Plant:
 
     def __init__(self, scenario, *, personality: str = "px4", lockstep: bool = True,
                  time_scale: float = 1.0, clock_start: float = 0.0,
-                 recorder=None, free_run: bool = False) -> None:
+                 recorder=None, free_run: bool = False, frame: str = "copter",
+                 position_delay: float = 0.0) -> None:
         self.sc = scenario
         self.setup = prepare(scenario)
         self.site = ex.site_of(scenario)
@@ -155,10 +170,21 @@ class Plant:
         self.global_cache = None
         self.requests_pending = False
         self.default_streams = personality == "px4"  # ArduPilot: streams off until asked
-        adapter = ADAPTERS[personality]
+        if personality not in PERSONALITIES:
+            raise ValueError(f"personality {personality!r}: one of {', '.join(PERSONALITIES)}")
+        if frame not in FRAMES:
+            raise ValueError(f"frame {frame!r}: one of {', '.join(FRAMES)}")
+        adapter = personality_adapter(personality, frame)
+        self.personality, self.frame = personality, frame
+        # the estimator (EKF) has a good position this long after boot; before it, no
+        # home, and arming is refused (as ArduPilot and PX4 refuse it)
+        self.position_at = clock_start + position_delay
+        self.arming_refused = 0
+        self.notices: list[tuple[Vehicle, str]] = []  # STATUSTEXT owed to a command's sender
         self.vehicles = [Vehicle(i, Endpoint(i + 1, 1), adapter)
                          for i in range(scenario.n_agents)]
         for vehicle in self.vehicles:  # on the ground: PX4 in HOLD, ArduPilot in STABILIZE
+            # (Copter) or MANUAL (Rover), both mode 0
             vehicle.mode = adapter.hold_mode if personality == "px4" else 0
         self.next_heartbeat = clock_start
         self.form = self._formation_array()
@@ -234,6 +260,8 @@ class Plant:
                 out.append(self._send(vehicle, self._heartbeat(vehicle)))
         for vehicle in self.vehicles:
             for msg_id, interval in WALL_STREAMS.items():
+                if msg_id in POSITION_MESSAGES and not self.has_position(now):
+                    continue
                 if now >= vehicle.next_wall.get(msg_id, 0.0):
                     vehicle.next_wall[msg_id] = now + interval
                     out.append(self._send(vehicle, self._message(vehicle, msg_id)))
@@ -258,7 +286,12 @@ class Plant:
         if streams is None:
             streams = vehicle.peers[peer] = Streams()
         if kind == "COMMAND_LONG" and message.target_system in (0, vehicle.index + 1):
-            return [self._send(vehicle, self._command(vehicle, message, now, streams), peer)]
+            out = [self._send(vehicle, self._command(vehicle, message, now, streams), peer)]
+            for _vehicle, text in self.notices:  # why it was refused, as autopilots say it
+                out.append(self._send(vehicle, mavlink.MAVLink_statustext_message(
+                    mavlink.MAV_SEVERITY_CRITICAL, text.encode()), peer))
+            self.notices.clear()
+            return out
         if kind == "SET_POSITION_TARGET_LOCAL_NED" and \
                 message.target_system in (0, vehicle.index + 1):
             self._setpoint(vehicle, message, now)
@@ -276,9 +309,14 @@ class Plant:
         result = mavlink.MAV_RESULT_ACCEPTED
         c = cmd.command
         if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            vehicle.armed = cmd.param1 >= 0.5
-            if not vehicle.armed:
-                vehicle.setpoint = None
+            if cmd.param1 >= 0.5 and not vehicle.armed and not self.has_position(now):
+                self.arming_refused += 1
+                self.notices.append((vehicle, NO_POSITION[self.personality]))
+                result = mavlink.MAV_RESULT_FAILED
+            else:
+                vehicle.armed = cmd.param1 >= 0.5
+                if not vehicle.armed:
+                    vehicle.setpoint = None
         elif c == mavlink.MAV_CMD_DO_SET_MODE:
             mode = vehicle.adapter.mode_from_command(cmd.param1, cmd.param2, cmd.param3)
             if mode is None:
@@ -303,7 +341,9 @@ class Plant:
                 streams.intervals[msg_id] = interval / 1e6
             streams.next_due.pop(msg_id, None)
         elif c == mavlink.MAV_CMD_REQUEST_MESSAGE:
-            if int(cmd.param1) in ANSWERABLE:
+            if int(cmd.param1) in POSITION_MESSAGES and not self.has_position(now):
+                result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # no estimate yet
+            elif int(cmd.param1) in ANSWERABLE:
                 if cmd.param3 == 1 and int(cmd.param1) in SIM_STREAMS:
                     streams.past[int(cmd.param1)] = int(cmd.param2)  # one already sent
                 else:
@@ -315,6 +355,10 @@ class Plant:
             result = mavlink.MAV_RESULT_UNSUPPORTED
         return mavlink.MAVLink_command_ack_message(c, result, 0, 0, cmd.get_srcSystem(),
                                                    cmd.get_srcComponent())
+
+    def has_position(self, now: float) -> bool:
+        """The estimator has a position (``position_delay`` after boot)."""
+        return now >= self.position_at
 
     def _prestreamed(self, vehicle: Vehicle, now: float) -> bool:
         if vehicle.stream_since is None:
@@ -400,7 +444,7 @@ class Plant:
                     vehicle.holding = True
                     log.warning("vehicle %d: no setpoint for %.1f s: holding", i + 1,
                                 vehicle.adapter.setpoint_timeout)
-                    if vehicle.adapter.name == "px4":
+                    if vehicle.adapter.px4:
                         vehicle.mode = vehicle.adapter.hold_mode
                 accel[i] = -self.v[i] / TAU_V if self.kind != "static" else 0.0
                 continue
@@ -473,7 +517,7 @@ class Plant:
         if vehicle.following:
             base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
         state = mavlink.MAV_STATE_ACTIVE if vehicle.armed else mavlink.MAV_STATE_STANDBY
-        return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR,
+        return mavlink.MAVLink_heartbeat_message(FRAMES[self.frame],
                                                  vehicle.adapter.autopilot, base, vehicle.mode,
                                                  state, 3)
 
@@ -564,7 +608,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--overrides", default="{}")
     parser.add_argument("--host", default="127.0.0.1")
     parser.add_argument("--base-port", type=int, default=14560)
-    parser.add_argument("--personality", choices=sorted(ADAPTERS), default="px4")
+    parser.add_argument("--personality", choices=PERSONALITIES, default="px4")
+    parser.add_argument("--frame", choices=sorted(FRAMES), default="copter",
+                        help="HEARTBEAT type; an ardupilot rover numbers GUIDED 15")
+    parser.add_argument("--position-delay", type=float, default=0.0, metavar="S",
+                        help="s after boot before the vehicle has a position estimate "
+                             "(until then no HOME_POSITION and arming is refused)")
     parser.add_argument("--realtime", action="store_true")
     parser.add_argument("--time-scale", type=float, default=1.0)
     parser.add_argument("--free-run", action="store_true",
@@ -579,7 +628,8 @@ def main(argv: list[str] | None = None) -> int:
     realtime = args.realtime or args.free_run
     plant = Plant(scenario, personality=args.personality, lockstep=not realtime,
                   time_scale=args.time_scale, clock_start=time.monotonic(), recorder=recorder,
-                  free_run=args.free_run)
+                  free_run=args.free_run, frame=args.frame,
+                  position_delay=args.position_delay)
     transports = {plant.link(i): UdpTransport(parse(f"udpin:{args.host}:"
                                                     f"{port_of(args.base_port, i)}"))
                   for i in range(scenario.n_agents)}

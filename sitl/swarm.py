@@ -140,6 +140,8 @@ class Options:
     realtime: bool = False
     time_scale: float = 1.0
     personality: str = "px4"
+    frame: str = "copter"
+    position_delay: float = 0.0
     base_port: int = BASE_PORT
     medium_port: int | None = None
     loss: float = 0.0
@@ -202,6 +204,8 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
     children = [Child("plant", py + ["sitl.plant", *common, *clock, "--host", host,
                                      "--base-port", str(options.base_port),
                                      "--personality", options.personality,
+                                     "--frame", options.frame,
+                                     "--position-delay", str(options.position_delay),
                                      "--record", str(parts / "plant.rrd")], logs / "plant.log"),
                 Child("medium", py + ["sitl.medium", *common, *clock,
                                       "--listen", f"udpin:{host}:{the_plan.medium_port}",

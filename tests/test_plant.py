@@ -8,7 +8,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from chaoslink import load
 from chaoslink.protocol import Endpoint
-from chaoslink.vehicle import ARMED, PX4, VELOCITY_ONLY
+from chaoslink.vehicle import ARDUPILOT_ROVER, ARMED, PX4, VELOCITY_ONLY, adapter_for
 from sitl.plant import Plant
 
 ACCEPTED, DENIED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED
@@ -53,8 +53,9 @@ class Gcs:
         return sum(m.get_type() == kind for m in self.inbox)
 
 
-def _plant(personality="px4", scenario="five-robots"):
-    return Plant(load(scenario), personality=personality, lockstep=False, free_run=True)
+def _plant(personality="px4", scenario="five-robots", **options):
+    return Plant(load(scenario), personality=personality, lockstep=False, free_run=True,
+                 **options)
 
 
 def _fly(gcs, t0, t1, north=1.0, east=0.0, rate=10.0):
@@ -197,3 +198,62 @@ def test_entering_the_follow_mode_flies_the_stream_on_px4_and_holds_on_ardupilot
     gcs.tick(t + 0.3)  # no new setpoint yet, inside the timeout
     assert not plant.vehicles[0].holding
     assert (plant.v[0][1] > 0.3) == (personality == "px4")
+
+
+@pytest.mark.parametrize("personality, text", [
+    ("ardupilot", "PreArm: Need Position Estimate"),
+    ("px4", "Arming denied: no valid position estimate")])
+def test_arming_is_refused_until_the_position_estimate_and_accepted_after(personality, text):
+    plant = _plant(personality, position_delay=20.0)
+    gcs = Gcs(plant)
+    gcs.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 0.0)
+    for t in (0.0, 5.0, 10.0):
+        gcs.tick(t)
+    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, now=10.0) == \
+        mavlink.MAV_RESULT_FAILED
+    said = [bytes(m.text).decode() if not isinstance(m.text, str) else m.text
+            for m in gcs.inbox if m.get_type() == "STATUSTEXT"]
+    assert said == [text] and not gcs.last("HEARTBEAT").base_mode & ARMED
+    assert gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE,
+                       mavlink.MAVLINK_MSG_ID_HOME_POSITION, now=10.0) == \
+        mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    assert gcs.count("HOME_POSITION") == 0  # home is set on the estimate
+    assert gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE,
+                       mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, now=10.0) == ACCEPTED
+    assert gcs.count("LOCAL_POSITION_NED") >= 1  # the AHRS's position streams from boot
+    gcs.tick(20.0)
+    assert gcs.count("HOME_POSITION") == 1
+    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, now=20.0) == ACCEPTED
+    assert gcs.last("HEARTBEAT").base_mode & ARMED and plant.arming_refused == 1
+
+
+def test_an_ardupilot_rover_says_so_and_follows_in_guided_15():
+    plant = _plant("ardupilot", frame="rover")
+    gcs = Gcs(plant)
+    gcs.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 0.0)
+    gcs.tick(0.0)
+    hb = gcs.last("HEARTBEAT")
+    assert hb.type == mavlink.MAV_TYPE_GROUND_ROVER and adapter_for(hb) is ARDUPILOT_ROVER
+    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, now=0.0) == ACCEPTED
+    custom = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+    assert gcs.command(mavlink.MAV_CMD_DO_SET_MODE, custom, 4.0, now=0.0) == ACCEPTED
+    assert not plant.vehicles[0].following  # 4 is HOLD on a rover, GUIDED on a copter
+    assert gcs.command(mavlink.MAV_CMD_DO_SET_MODE, *ARDUPILOT_ROVER.set_mode(), now=0.0) \
+        == ACCEPTED
+    assert gcs.last("HEARTBEAT").custom_mode == 15 and plant.vehicles[0].following
+    before = plant.p[0].copy()
+    _fly(gcs, 0.0, 2.0, north=1.0)
+    assert plant.p[0][1] - before[1] > 0.5  # it drove north
+
+
+@pytest.mark.parametrize("autopilot, kind, name", [
+    (mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_TYPE_GROUND_ROVER, "px4"),
+    (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, mavlink.MAV_TYPE_QUADROTOR, "ardupilot"),
+    (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, mavlink.MAV_TYPE_HEXAROTOR, "ardupilot"),
+    (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, mavlink.MAV_TYPE_GROUND_ROVER, "ardupilot-rover"),
+    (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, mavlink.MAV_TYPE_SURFACE_BOAT, "ardupilot-rover"),
+    (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, mavlink.MAV_TYPE_FIXED_WING, "ardupilot-plane")])
+def test_the_adapter_follows_the_autopilot_and_the_vehicle_type(autopilot, kind, name):
+    adapter = adapter_for(mavlink.MAVLink_heartbeat_message(kind, autopilot, 0, 0, 0, 3))
+    assert adapter.name == name
+    assert adapter.follow_mode == {"px4": PX4.follow_mode, "ardupilot": 4}.get(name, 15)

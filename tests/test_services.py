@@ -18,10 +18,10 @@ from sitl.medium import Medium
 from sitl.plant import Plant
 
 
-def _swarm(scenario, personality="px4", tap=None, per_process=None):
-    bus = Bus()
+def _swarm(scenario, personality="px4", tap=None, per_process=None, bus=None, **plant):
+    bus = bus or Bus()
     bus.tap = tap
-    plant = Plant(scenario, personality=personality, clock_start=0.0)
+    plant = Plant(scenario, personality=personality, clock_start=0.0, **plant)
     medium = Medium(scenario)
     agents = [Agent(scenario, i) for i in range(scenario.n_agents)]
     bus.add("plant", plant)
@@ -125,3 +125,29 @@ def test_stock_pymavlink_decodes_every_datagram_the_services_send(name):
         assert kinds[("plant", kind)] > 0
     if name == "five-robots":
         assert kinds[("plant", "OBSTACLE_DISTANCE")] > 0
+
+
+def test_agents_wait_for_the_position_estimate_then_fly_an_ardupilot_rover_in_guided_15():
+    """Vehicles without a position estimate for 3 s (set no home, refuse to arm): no agent
+    asks to arm before, every one arms after, and the run is still the in-process one."""
+    scenario = load_scenario("five-robots", {"duration": 5.0, "coupling": "sampled",
+                                             "exchange_period": 0.05, "record_interval": 0.5})
+    bus, arms = Bus(), []
+    codec = ardupilotmega.MAVLink(None)
+
+    def watch(src, dst, data):
+        message = codec.decode(bytearray(data))
+        if message.get_type() == "COMMAND_LONG" and message.command == 400 and message.param1:
+            arms.append((bus.now, message.target_system))
+        return True
+
+    _, plant, medium, agents = _swarm(scenario, "ardupilot", tap=watch, bus=bus,
+                                      frame="rover", position_delay=3.0)
+    assert medium.finished and all(a.done() for a in agents)
+    assert {a.adapter.name for a in agents} == {"ardupilot-rover"}
+    assert {v.mode for v in plant.vehicles} == {15}
+    assert min(t for t, _ in arms) >= 3.0 and {i for _, i in arms} == {1, 2, 3, 4, 5}
+    assert plant.arming_refused == 0  # they waited; nothing to refuse
+    trace = simulate(scenario)
+    x = np.array([a.samples.x for a in agents]).transpose(1, 0, 2)
+    assert np.array_equal(x, trace.x)
