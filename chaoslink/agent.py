@@ -56,7 +56,7 @@ from .runs import load_scenario
 from .simulate import prepare
 from .topology import EventDetector
 from .vehicle import ACCEL_ONLY, POSITION_VELOCITY, Adapter, adapter_for
-from .wire import SECTORS, ranges_from_cm, sector_of_ray
+from .wire import SECTOR_DEG, SECTORS, ranges_from_cm, scan_offset, sector_of_ray
 
 log = logging.getLogger("chaoslink.agent")
 RETRY = 0.25  # s between repeats of an unanswered command or message
@@ -98,6 +98,7 @@ class Agent:
         self.scan_ticks = max(1, self.setup.scan_every // self.k_ex) if leader else 0
         self.lockstep, self.time_scale = lockstep, time_scale
         self.sysid = index + 1
+        self.site = ex.site_of(scenario)
         self.vehicle_link = Endpoint(self.sysid, COMPANION)
         self.medium_link = Endpoint(self.sysid, COMPANION)
         self.adapter = adapter
@@ -189,8 +190,10 @@ class Agent:
             if not self.lockstep and self.state == "flying" and message.time_boot_ms > 0 \
                     and self.tick < EPOCH_TICKS:
                 self._lock_clock(now, message.time_boot_ms / 1e3)
-            self.telemetry[tick] = ex.Telemetry(np.array([[message.y, message.x]]),
-                                                np.array([[message.vy, message.vx]]))
+            site = self.site  # NED metres of the site's frame → workspace (y, z)
+            self.telemetry[tick] = ex.Telemetry(site.from_en(np.array([[message.y, message.x]])),
+                                                site.from_en(np.array([[message.vy,
+                                                                        message.vx]])))
             if self.state == "configuring":
                 return self._advance_state(now)
         if kind == "HOME_POSITION":
@@ -206,6 +209,11 @@ class Agent:
                 log.warning("agent %d: vehicle %d says %r", self.i, self.sysid, text)
             return []
         if kind == "OBSTACLE_DISTANCE":
+            increment = message.increment_f or message.increment  # the float one wins
+            offset_error = (message.angle_offset - scan_offset(self.site) + 180.0) % 360.0 - 180.0
+            if increment != SECTOR_DEG or abs(offset_error) > 0.01:
+                self.vehicle_link.drops["scan_layout"] += 1  # sectors not where ours are
+                return []
             self.scans[self._tick_of_ms(message.time_usec / 1000.0)] = self._ranges(message)
         return []
 
@@ -295,16 +303,18 @@ class Agent:
         return ("vehicle", self.vehicle_link.encode(message), None)
 
     def _setpoint(self, accel: np.ndarray, t_ms: int, cmd: ex.Command | None = None):
+        site = self.site  # workspace (y, z) → NED (north, east) metres of the site's frame
         if cmd is not None and cmd.position is not None:
-            p, v = cmd.position[0], cmd.velocity[0]
+            p, v = site.to_en(cmd.position[0]), site.to_en(cmd.velocity[0])
             message = mavlink.MAVLink_set_position_target_local_ned_message(
                 t_ms, self.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, POSITION_VELOCITY,
-                float(p[1]), float(p[0]), -float(ex.site_of(self.sc).altitude),
+                float(p[1]), float(p[0]), -float(site.altitude),
                 float(v[1]), float(v[0]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         else:
+            a = site.to_en(accel[0])
             message = mavlink.MAVLink_set_position_target_local_ned_message(
                 t_ms, self.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, ACCEL_ONLY, 0.0, 0.0, 0.0,
-                0.0, 0.0, 0.0, float(accel[0, 1]), float(accel[0, 0]), 0.0, 0.0, 0.0)
+                0.0, 0.0, 0.0, float(a[1]), float(a[0]), 0.0, 0.0, 0.0)
         return ("vehicle", self.vehicle_link.encode(message), None)
 
     # ------------------------------------------------------------------ chaos link

@@ -30,6 +30,7 @@ from .motion import Leader, Motion, RangeSensor
 from .oscillators import OSCILLATORS, Oscillator, Rossler
 from .topology import Detector
 from .tracks import Ellipse, Tracks
+from .wire import Site
 
 SCHEMA_VERSION = 1
 Coupling = Literal["continuous", "sampled"]
@@ -146,6 +147,7 @@ class Scenario:
     motion: Motion | Tracks | Formation | None = None
     identification: Identification | None = None
     detector: Detector = field(default_factory=Detector)
+    site: Site | None = None  # where the workspace is on Earth (wire.Site's defaults)
 
     def __post_init__(self) -> None:
         if self.version != SCHEMA_VERSION:
@@ -285,6 +287,7 @@ def _scenario_from_table(table: dict[str, Any]) -> Scenario:
         "estimator": lambda value: _build(Estimator, value),
         "channel": lambda value: _build(Channel, value),
         "detector": lambda value: _build(Detector, value),
+        "site": lambda value: _build(Site, value),
     }
     kwargs: dict[str, Any] = {}
     for key, builder in special.items():

@@ -15,8 +15,12 @@ and an in-process sampled run give the same trajectories:
     agent → vehicle   acceleration or      SET_POSITION_TARGET_LOCAL_NED float32
                       position setpoint
 
-The workspace (y, z) is a local east-north frame around the scenario's geodetic
-origin (``[site] origin = [lat, lon, alt]``).
+The workspace (y, z) is mapped onto a real site (``[site]``): its origin (y = z = 0) at
+``origin = [lat, lon, alt]``, its y axis pointing ``heading`` degrees clockwise from
+true north (90 by default: y east, z north) and ``scale`` metres per workspace unit
+(1 by default). Every vehicle reports and takes its local NED in that one frame's
+metres; GLOBAL_POSITION_INT is its WGS84 position (PROJ). The defaults are the
+identity, exactly (no rounding added to what the in-process run models).
 """
 
 from __future__ import annotations
@@ -37,10 +41,12 @@ UINT16_MAX = 65535
 
 @dataclass(frozen=True)
 class Site:
-    """Where the workspace is on Earth: its origin (y = z = 0) and altitude."""
+    """Where the workspace is on Earth (see the module docstring)."""
 
     origin: tuple[float, float, float] = (35.0842, -106.6504, 1500.0)  # Albuquerque, NM
     altitude: float = 10.0  # flight height above the origin, metres
+    heading: float = 90.0   # compass bearing of the workspace's y axis, degrees
+    scale: float = 1.0      # metres per workspace unit
 
     def __post_init__(self) -> None:
         lat, lon, alt = self.origin
@@ -49,6 +55,34 @@ class Site:
                                 fix="origin = [latitude deg, longitude deg, altitude m]")
         if not math.isfinite(self.altitude):
             raise ScenarioError("must be finite", key="altitude", fix="e.g. altitude = 10")
+        if not math.isfinite(self.heading):
+            raise ScenarioError("must be finite", key="heading",
+                                fix="degrees clockwise from north of the workspace's y "
+                                    "axis, e.g. heading = 90 (y east)")
+        if not (math.isfinite(self.scale) and self.scale > 0):
+            raise ScenarioError(f"must be a positive number, got {self.scale!r}", key="scale",
+                                fix="metres per workspace unit, e.g. scale = 1")
+
+    @property
+    def identity(self) -> bool:
+        return self.heading == 90.0 and self.scale == 1.0
+
+    @functools.cached_property
+    def _axes(self) -> np.ndarray:
+        """Rows: the workspace's y and z axes in (east, north), times the scale."""
+        b = math.radians(self.heading)
+        return self.scale * np.array([[math.sin(b), math.cos(b)],
+                                      [-math.cos(b), math.sin(b)]])
+
+    def to_en(self, vectors: np.ndarray) -> np.ndarray:
+        """Workspace (y, z) positions or vectors, (..., 2), as (east, north) metres."""
+        vectors = np.asarray(vectors, dtype=float)
+        return vectors if self.identity else vectors @ self._axes
+
+    def from_en(self, en: np.ndarray) -> np.ndarray:
+        """(east, north) metres, (..., 2), as workspace (y, z)."""
+        en = np.asarray(en, dtype=float)
+        return en if self.identity else (en @ self._axes.T) / self.scale**2
 
 
 def f32(values: np.ndarray | float) -> np.ndarray:
@@ -67,8 +101,9 @@ def _topocentric(origin: tuple[float, float, float]) -> Transformer:
 
 def to_global(p: np.ndarray, site: Site) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(lat, lon) in 1e-7 degrees (int64 holding int32 values) and altitude in mm."""
+    en = site.to_en(p)
     lon, lat, alt = _topocentric(tuple(map(float, site.origin))).transform(
-        np.asarray(p[:, 0], dtype=float), np.asarray(p[:, 1], dtype=float),
+        np.asarray(en[:, 0], dtype=float), np.asarray(en[:, 1], dtype=float),
         np.full(len(p), float(site.altitude)), direction="INVERSE")
     return (np.rint(np.asarray(lat) * 1e7).astype(np.int64),
             np.rint(np.asarray(lon) * 1e7).astype(np.int64),
@@ -80,7 +115,8 @@ def from_global(lat_e7: np.ndarray, lon_e7: np.ndarray, alt_mm: np.ndarray,
     """Local (y, z) = (east, north) from GLOBAL_POSITION_INT fields."""
     east, north, _ = _topocentric(tuple(map(float, site.origin))).transform(
         np.asarray(lon_e7) / 1e7, np.asarray(lat_e7) / 1e7, np.asarray(alt_mm) / 1e3)
-    return np.stack([np.asarray(east, dtype=float), np.asarray(north, dtype=float)], axis=-1)
+    return site.from_en(np.stack([np.asarray(east, dtype=float),
+                                  np.asarray(north, dtype=float)], axis=-1))
 
 
 def medium_positions(p: np.ndarray, site: Site) -> np.ndarray:
@@ -105,6 +141,12 @@ def sector_of_ray(k: int | np.ndarray) -> int | np.ndarray:
     """OBSTACLE_DISTANCE sector (clockwise from north, offset −87.5°, 5° each) of our
     ray k (counter-clockwise from east, ray k at −180° + 5°(k + ½))."""
     return SECTORS - 1 - np.asarray(k)
+
+
+def scan_offset(site: Site) -> float:
+    """OBSTACLE_DISTANCE ``angle_offset``: the bearing (clockwise from north) of sector 0,
+    for our rays on a workspace whose y axis points ``site.heading`` (−87.5 for 90)."""
+    return (site.heading - 177.5 + 180.0) % 360.0 - 180.0
 
 
 def scan_wire(ranges: np.ndarray, max_range: float) -> np.ndarray:

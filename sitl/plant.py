@@ -66,7 +66,7 @@ from chaoslink.vehicle import (
     Adapter,
     personality_adapter,
 )
-from chaoslink.wire import SECTORS, ranges_to_cm, sector_of_ray, to_global
+from chaoslink.wire import SECTORS, ranges_to_cm, scan_offset, sector_of_ray, to_global
 
 log = logging.getLogger("sitl.plant")
 TAU_V = 0.5  # s, the velocity loop of velocity setpoints and of braking to a hold
@@ -372,12 +372,13 @@ class Plant:
         vehicle.last_stream = now
         vehicle.stream_count += 1
         mask = sp.type_mask
+        site = self.site  # NED (north, east) metres of the site's frame → workspace (y, z)
         position = None if mask & IGNORE_POSITION == IGNORE_POSITION else \
-            np.array([sp.y, sp.x], dtype=float)   # NED north = z, east = y
+            site.from_en(np.array([sp.y, sp.x], dtype=float))
         velocity = None if mask & IGNORE_VELOCITY == IGNORE_VELOCITY else \
-            np.array([sp.vy, sp.vx], dtype=float)
+            site.from_en(np.array([sp.vy, sp.vx], dtype=float))
         accel = None if mask & IGNORE_ACCEL == IGNORE_ACCEL else \
-            np.array([sp.afy, sp.afx], dtype=float)
+            site.from_en(np.array([sp.afy, sp.afx], dtype=float))
         if not vehicle.following:
             # PX4 flies the stream it already has when OFFBOARD starts; ArduPilot ignores
             # setpoints outside GUIDED
@@ -524,7 +525,11 @@ class Plant:
     def _message(self, vehicle: Vehicle, msg_id: int):
         i = vehicle.index
         t_ms = int(round(self.sim * 1e3))
-        (east, north), (ve, vn) = self.p[i].tolist(), self.v[i].tolist()  # Python floats: cheap
+        if self.site.identity:  # Python floats: cheap
+            (east, north), (ve, vn) = self.p[i].tolist(), self.v[i].tolist()
+        else:  # the site's one frame, in metres
+            (east, north), (ve, vn) = self.site.to_en(self.p[i]).tolist(), \
+                self.site.to_en(self.v[i]).tolist()
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return mavlink.MAVLink_local_position_ned_message(
                 t_ms, north, east, -float(self.site.altitude), vn, ve, 0.0)
@@ -552,10 +557,10 @@ class Plant:
             return mavlink.MAVLink_extended_sys_state_message(0, landed)
         if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
             lat, lon, alt = to_global(self.home[i][None, :], self.site)
+            east, north = self.site.to_en(self.home[i]).tolist()
             return mavlink.MAVLink_home_position_message(
-                int(lat[0]), int(lon[0]), int(alt[0]), float(self.home[i][1]),
-                float(self.home[i][0]), -float(self.site.altitude), [1.0, 0.0, 0.0, 0.0],
-                0.0, 0.0, 0.0)
+                int(lat[0]), int(lon[0]), int(alt[0]), north, east, -float(self.site.altitude),
+                [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return self._heartbeat(vehicle)
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
@@ -582,7 +587,8 @@ class Plant:
             distances[int(sector_of_ray(k))] = int(value)
         return mavlink.MAVLink_obstacle_distance_message(
             t_ms * 1000, mavlink.MAV_DISTANCE_SENSOR_LASER, distances, 5, 1,
-            int(round(motion.sensor.max_range * 100)), 5.0, -87.5, mavlink.MAV_FRAME_GLOBAL)
+            int(round(motion.sensor.max_range * 100)), 5.0, scan_offset(self.site),
+            mavlink.MAV_FRAME_GLOBAL)
 
     def _record(self, t: float) -> None:
         """Positions at the record times, to this process's part of the recording."""

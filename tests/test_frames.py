@@ -47,3 +47,35 @@ def test_workspace_positions_survive_the_wire_to_within_its_resolution(origin):
     back = from_global(*to_global(p, site), site)
     assert np.max(np.abs(back - p)) < 0.015
     assert np.abs(back[0]).max() < 0.015  # the origin is the workspace's (0, 0)
+
+
+def _with_site(site_table: str):
+    from chaoslink.scenario import loads
+
+    return loads(f"""version = 1
+name = "sited"
+[agents]
+positions = [[0, 0], [5, 0]]
+[site]
+{site_table}
+""")
+
+
+def test_a_scenario_maps_its_workspace_onto_a_site_with_heading_and_scale():
+    sc = _with_site("origin = [46.017, 7.750, 1673.0]\nheading = 0\nscale = 2")
+    assert sc.site == Site(origin=(46.017, 7.750, 1673.0), heading=0.0, scale=2.0)
+    lat, lon, _ = to_global(np.array([[10.0, 0.0], [0.0, 10.0]]), sc.site)
+    # y points north here: 10 units = 20 m north; z points west
+    assert (lat[0] - round(46.017e7)) * 1e-7 * 111_132 == pytest.approx(20.0, abs=0.05)
+    assert abs(lon[0] - round(7.750e7)) <= 1
+    assert (lon[1] - round(7.750e7)) * 1e-7 * 111_320 * np.cos(np.radians(46.017)) == \
+        pytest.approx(-20.0, abs=0.1)
+
+
+@pytest.mark.parametrize("table, key", [("scale = -1", "site.scale"), ("heading = nan", "site.heading"),
+                                        ("origin = [95, 0, 0]", "site.origin"), ("spin = 3", "site.spin")])
+def test_a_bad_site_names_its_key(table, key):
+    from chaoslink.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match=key.replace(".", r"\.")):
+        _with_site(table)

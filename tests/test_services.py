@@ -5,6 +5,7 @@ rule); the real-process version of this is tests/test_swarm.py.
 """
 
 import collections
+import dataclasses
 
 import numpy as np
 import pytest
@@ -151,3 +152,38 @@ def test_agents_wait_for_the_position_estimate_then_fly_an_ardupilot_rover_in_gu
     trace = simulate(scenario)
     x = np.array([a.samples.x for a in agents]).transpose(1, 0, 2)
     assert np.array_equal(x, trace.x)
+
+
+def test_a_rotated_scaled_site_flies_the_same_workspace_run():
+    """[site] heading 30°, 2.5 m per unit: every vehicle reports and takes NED metres of
+    that frame (and scans on its sectors); the agents map them back, so the workspace run
+    is the in-process one up to the float32 rounding of the rotated fields."""
+    from chaoslink.wire import Site, from_global
+
+    base = load_scenario("five-robots", {"duration": 5.0, "coupling": "sampled",
+                                         "exchange_period": 0.05, "record_interval": 0.5})
+    site = Site(origin=(46.017, 7.750, 1673.0), heading=30.0, scale=2.5)
+    scenario = dataclasses.replace(base, site=site)
+    seen = {}
+    codec = ardupilotmega.MAVLink(None)
+
+    def watch(src, dst, data):
+        message = codec.decode(bytearray(data))
+        seen[message.get_type()] = seen.get(message.get_type(), 0) + 1
+        if message.get_type() == "GLOBAL_POSITION_INT" and message.get_srcSystem() == 1:
+            seen["global-1"] = message
+        return True
+
+    _, plant, medium, agents = _swarm(scenario, "ardupilot", tap=watch)
+    assert medium.finished and all(a.done() for a in agents) and seen["OBSTACLE_DISTANCE"] > 10
+    assert sum(a.vehicle_link.drops["scan_layout"] for a in agents) == 0
+    trace = simulate(scenario)
+    x = np.array([a.samples.x for a in agents]).transpose(1, 0, 2)
+    sigma = np.array([a.samples.sigma for a in agents]).T
+    assert np.max(np.abs(x - trace.x)) < 1e-4 and np.max(np.abs(sigma - trace.sigma)) < 1e-4
+    last = seen["global-1"]
+    (y, z), = from_global(np.array([last.lat]), np.array([last.lon]), np.array([last.alt]), site)
+    assert last.time_boot_ms == 5000  # the end of the run, where the plant left it
+    assert np.hypot(y - plant.p[0][0], z - plant.p[0][1]) < 0.01  # 1e-7 deg ≈ 1 cm
+    east, north = site.to_en(np.array([1.0, 0.0]))
+    assert (east, north) == pytest.approx((2.5 * np.sin(np.radians(30)), 2.5 * np.cos(np.radians(30))))
