@@ -49,10 +49,12 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from . import exchange as ex
 from . import kernel as K
+from .errors import SimulationError
 from .estimator import sigma as sigma_of
 from .motion import ray_directions, repulsion
 from .protocol import RX, Endpoint, chaos_tx, finite_values, is_chaos
 from .runs import load_scenario
+from .safety import Guard
 from .simulate import prepare
 from .topology import EventDetector
 from .vehicle import ACCEL_ONLY, POSITION_VELOCITY, Adapter, adapter_for
@@ -99,6 +101,10 @@ class Agent:
         self.lockstep, self.time_scale = lockstep, time_scale
         self.sysid = index + 1
         self.site = ex.site_of(scenario)
+        motion_accel = getattr(scenario.motion, "accel_max", 1.0)
+        self.guard = Guard(scenario.safety, scale=self.site.scale,
+                           fallback_accel=motion_accel) \
+            if scenario.safety is not None else None
         self.vehicle_link = Endpoint(self.sysid, COMPANION)
         self.medium_link = Endpoint(self.sysid, COMPANION)
         self.adapter = adapter
@@ -399,10 +405,12 @@ class Agent:
         return out
 
     def stats(self) -> dict:
-        """Real-time figures of this agent's chaos link (lockstep: none)."""
+        """Real-time figures of this agent's chaos link (lockstep: none), and how often
+        the safety limits acted."""
         lat = np.array(self.latency)
         return {"periods": self.tick, "missed": self.missed, "overruns": self.overruns,
-                "replies": len(lat), "latency_s": lat.round(7).tolist()}
+                "replies": len(lat), "latency_s": lat.round(7).tolist(),
+                "safety": dict(self.guard.counts) if self.guard is not None else {}}
 
     def _period(self, k: int, telem: ex.Telemetry, ranges, signal, now: float | None = None):
         """Command, integrate, record, transmit: one exchange period from t_k (real time)."""
@@ -418,11 +426,26 @@ class Agent:
         cmd = ex.command(self.sc, t, t + self.period, telem, self.push, self.offsets, relay,
                          rows=slice(self.i, self.i + 1) if relay is not None or
                          self.setup.kind == "tracks" else slice(None))
+        if self.guard is not None:
+            cmd = self._guarded(cmd, telem)
         setpoint = self._setpoint(cmd.accel, round((t + self.period) * 1e3), cmd)
         self.last_setpoint = setpoint[1]
         _prune(self.telemetry, k)
         _prune(self.scans, k)
         return setpoint
+
+    def _guarded(self, cmd: ex.Command, telem: ex.Telemetry) -> ex.Command:
+        """The command within the scenario's [safety] limits (chaoslink.safety)."""
+        before = sum(self.guard.counts.values())
+        if cmd.position is not None:
+            p, v = self.guard.position(cmd.position[0], cmd.velocity[0])
+            cmd = ex.Command(cmd.accel, p[None, :], v[None, :])
+        else:
+            cmd = ex.Command(self.guard.accel(telem.p[0], telem.v[0], cmd.accel[0])[None, :])
+        if sum(self.guard.counts.values()) > before and before == 0:
+            log.warning("agent %d: safety limits act on vehicle %d (%s)", self.i, self.sysid,
+                        ", ".join(sorted(self.guard.counts)))
+        return cmd
 
     def _chaos(self, k: int, signal, now: float | None = None):
         """Record at t_k, integrate over the period with r_k held, transmit for t_{k+1}."""
@@ -435,6 +458,13 @@ class Agent:
             self.state = "done"
             return []
         K.chaos_steps(self.prm, self.x, self.m, self.n, r_held, self.k_ex)
+        if not (np.all(np.isfinite(self.x)) and np.all(np.isfinite(self.m))
+                and np.all(np.isfinite(self.n))):  # as chaoslink simulate stops: by name
+            t = (k + 1) * self.period
+            raise SimulationError(f"the oscillator or estimator of agent {self.i} became "
+                                  f"non-finite by t = {t:g} (r = {r:g} held over the period; "
+                                  "a coupling too strong for the exchange period?)",
+                                  t=t, agent=self.i)
         self.tick = k + 1
         return [self._tx(self.tick, now)]
 
@@ -579,6 +609,9 @@ def main(argv: list[str] | None = None) -> int:
     except TransportError as exc:
         log.error("link lost: %s", exc)
         return 4
+    except SimulationError as exc:
+        log.error("%s", exc)
+        return 5
     finally:
         for f in files:
             f.close()

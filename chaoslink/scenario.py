@@ -30,6 +30,7 @@ from .motion import Leader, Motion, RangeSensor
 from .oscillators import OSCILLATORS, Oscillator, Rossler
 from .topology import Detector
 from .tracks import Ellipse, Tracks
+from .safety import Safety
 from .wire import Site
 
 SCHEMA_VERSION = 1
@@ -148,6 +149,7 @@ class Scenario:
     identification: Identification | None = None
     detector: Detector = field(default_factory=Detector)
     site: Site | None = None  # where the workspace is on Earth (wire.Site's defaults)
+    safety: Safety | None = None  # what an agent may command a vehicle (safety.Safety)
 
     def __post_init__(self) -> None:
         if self.version != SCHEMA_VERSION:
@@ -288,6 +290,7 @@ def _scenario_from_table(table: dict[str, Any]) -> Scenario:
         "channel": lambda value: _build(Channel, value),
         "detector": lambda value: _build(Detector, value),
         "site": lambda value: _build(Site, value),
+        "safety": lambda value: _build(Safety, value),
     }
     kwargs: dict[str, Any] = {}
     for key, builder in special.items():

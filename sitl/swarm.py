@@ -418,10 +418,12 @@ def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_
         "agent_processes": len(agent_groups(the_plan, options.agents_per_process)),
         "tlogs": sorted(p.name for p in out.glob("*.tlog")),
     }
+    agents = [json.loads(p.read_text(encoding="utf-8"))
+              for p in sorted((out / "parts").glob("agent-*.json"),
+                              key=lambda p: int(p.stem.split("-")[1]))]
+    summary["swarm"]["safety"] = [a.get("safety", {}) for a in agents]  # interventions
     if options.realtime:
-        summary["swarm"]["realtime"] = realtime_figures(
-            [json.loads(p.read_text(encoding="utf-8"))
-             for p in sorted((out / "parts").glob("agent-*.json"))], channel)
+        summary["swarm"]["realtime"] = realtime_figures(agents, channel)
     (out / SUMMARY).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     if not options.keep_parts:
         shutil.rmtree(out / "parts", ignore_errors=True)

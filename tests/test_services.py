@@ -19,7 +19,8 @@ from sitl.medium import Medium
 from sitl.plant import Plant
 
 
-def _swarm(scenario, personality="px4", tap=None, per_process=None, bus=None, **plant):
+def _swarm(scenario, personality="px4", tap=None, per_process=None, bus=None, max_time=300,
+           **plant):
     bus = bus or Bus()
     bus.tap = tap
     plant = Plant(scenario, personality=personality, clock_start=0.0, **plant)
@@ -38,7 +39,7 @@ def _swarm(scenario, personality="px4", tap=None, per_process=None, bus=None, **
         bus.connect((name, f"{prefix}vehicle"), ("plant", f"vehicle-{i}"))
         bus.connect((name, f"{prefix}medium"), ("medium", "agents"))
         bus.connect(("medium", f"vehicle-{i}"), ("plant", f"vehicle-{i}"))
-    bus.run(lambda: all(a.done() for a in agents) and medium.finished, max_time=300)
+    bus.run(lambda: all(a.done() for a in agents) and medium.finished, max_time=max_time)
     return bus, plant, medium, agents
 
 
