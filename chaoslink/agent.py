@@ -84,7 +84,8 @@ class Agent:
     """The sans-I/O agent of vehicle ``index`` (see the module docstring)."""
 
     def __init__(self, scenario, index: int, *, lockstep: bool = True, time_scale: float = 1.0,
-                 adapter: Adapter | None = None, tlog=None, part=None) -> None:
+                 adapter: Adapter | None = None, tlog=None, part=None,
+                 dry_run: bool = False) -> None:
         self.sc, self.i = scenario, index
         self.setup = prepare(scenario)
         init = self.setup.initial
@@ -113,6 +114,8 @@ class Agent:
         self.heartbeat = None
         self.statustexts: set[str] = set()
         self.home = None  # the vehicle's HOME_POSITION: it has a position estimate
+        self.dry_run = dry_run  # stop before arming, with what would happen in self.report
+        self.report: dict | None = None
         self.tick = 0         # the chaos half: the period whose r is awaited
         self.motion_tick = 0  # the motion half: the period whose setpoint is next
         self.motion_needs_r = self.setup.kind == "formation"
@@ -236,6 +239,9 @@ class Agent:
             return self._configure()
         if self.state == "configuring" and self.telemetry and self.home is not None:
             self.state = "arming"  # a position estimate: home is set on it
+            if self.dry_run:
+                self.state, self.report = "done", self._dry_run_report()
+                return []
         if self.state == "arming" and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
             self.state = "prestreaming"
             self.prestream_until = now + self.adapter.prestream
@@ -247,6 +253,31 @@ class Agent:
                 self.started_wall = now
             return [self._tx(0, now)]  # real time: the clock starts with the plant's
         return []
+
+    def _dry_run_report(self) -> dict:
+        """What this agent found, and what it would do next (``--dry-run``)."""
+        telem = self.telemetry[max(self.telemetry)]
+        mode = self.adapter.set_mode()
+        kind = self.setup.kind
+        return {
+            "vehicle": self.sysid, "autopilot": self.adapter.name,
+            "type": int(self.heartbeat.type), "armed": bool(self.heartbeat.base_mode
+                                                              & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
+            "custom_mode": int(self.heartbeat.custom_mode),
+            "position": [round(float(v), 3) for v in telem.p[0]],
+            "home": [int(self.home.latitude), int(self.home.longitude), int(self.home.altitude)],
+            "would": [
+                "arm (MAV_CMD_COMPONENT_ARM_DISARM), repeated until HEARTBEAT says armed",
+                *([f"stream hold setpoints for {self.adapter.prestream:g} s"]
+                  if self.adapter.prestream else []),
+                (f"DO_SET_MODE {mode[0]:g}, {mode[1]:g}, {mode[2]:g} (follow mode "
+                 f"custom_mode {self.adapter.follow_mode}) and wait for HEARTBEAT to show it"),
+                (f"send {'position + velocity' if kind == 'tracks' else 'acceleration'} "
+                 f"setpoints every {self.period:g} s of {self.sc.duration:g} "
+                 f"({'lockstep' if self.lockstep else 'real time'})")],
+            "safety": None if self.sc.safety is None else {
+                k: v for k, v in vars(self.sc.safety).items() if v is not None},
+        }
 
     def _lock_clock(self, now: float, sim: float) -> None:
         """Run the periods on the plant's clock: every agent of a swarm then ticks at the
@@ -575,6 +606,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tlog", help="the vehicle link's telemetry log ({id}: the index)")
     parser.add_argument("--stats", help="write real-time figures (latency, missed) as JSON "
                                         "({id}: the agent index)")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="connect, wait for the vehicle's position estimate, print what "
+                             "would happen, and stop without arming")
     args = parser.parse_args(argv)
     if len(args.id) != len(args.vehicle):
         parser.error(f"{len(args.id)} --id but {len(args.vehicle)} --vehicle "
@@ -601,7 +635,7 @@ def main(argv: list[str] | None = None) -> int:
             files.extend(f for f in (part, tlog) if f is not None)
             agents.append(Agent(scenario, index, lockstep=not args.realtime,
                                 time_scale=args.time_scale, adapter=adapter, tlog=tlog,
-                                part=part))
+                                part=part, dry_run=args.dry_run))
             prefix = f"{index}:" if several else ""  # one agent: its own links, no group
             transports[f"{prefix}vehicle"] = open_transport(vehicle)
             transports[f"{prefix}medium"] = open_transport(args.medium)
@@ -621,6 +655,9 @@ def main(argv: list[str] | None = None) -> int:
             stats = _for_agent(args.stats, agent.i)
             if stats:
                 Path(stats).write_text(json.dumps(agent.stats()), encoding="utf-8")
+    for agent in agents:
+        if agent.report is not None:  # --dry-run: what each would have done
+            print(json.dumps(agent.report, indent=2))
     return 0 if agents and all(agent.done() for agent in agents) else 3
 
 

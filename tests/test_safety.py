@@ -1,9 +1,13 @@
 """Safety limits between the controller and the vehicle: fence, speed, acceleration."""
 
 import dataclasses
+import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega
 from test_services import _swarm
 
@@ -86,3 +90,38 @@ def test_an_agent_whose_oscillator_diverges_stops_by_name_not_in_silence():
     scenario = dataclasses.replace(base, safety=Safety(fence=(-50.0, -50.0, 60.0, 250.0)))
     with pytest.raises(SimulationError, match=r"agent \d became non-finite by t = "):
         _swarm(scenario, "ardupilot", max_time=1e4)
+
+
+def test_dry_run_connects_waits_for_the_estimate_reports_and_never_arms(tmp_path):
+    """A real plant process (an ArduPilot rover, 4 s without a position estimate) and a
+    real agent process with --dry-run over UDP: it reports, it exits 0, it never armed."""
+    port = 23_500
+    cli = [sys.executable, "-m", "chaoslink.cli"]
+    plant = subprocess.Popen([*cli, "plant", "--scenario", "static-five", "--free-run",
+                              "--base-port", str(port), "--personality", "ardupilot",
+                              "--frame", "rover", "--position-delay", "4.0"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        out = subprocess.run([*cli, "agent", "--scenario", "static-five", "--id", "0",
+                              "--vehicle", f"udpout:127.0.0.1:{port}",
+                              "--medium", f"udpout:127.0.0.1:{port + 50}",
+                              "--tlog", str(tmp_path / "vehicle-0.tlog"), "--dry-run"],
+                             capture_output=True, text=True, timeout=60, check=False)
+    finally:
+        plant.terminate()
+        plant.communicate(timeout=30)
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)
+    assert report["autopilot"] == "ardupilot-rover" and report["armed"] is False
+    assert any("custom_mode 15" in step for step in report["would"])
+    assert report["home"][0] != 0  # it waited for the estimate
+    log = mavutil.mavlink_connection(str(tmp_path / "vehicle-0.tlog"))
+    commands, refused = [], 0
+    while (m := log.recv_match()) is not None:
+        if m.get_type() == "COMMAND_LONG":
+            commands.append(int(m.command))
+        if m.get_type() == "COMMAND_ACK" and m.command == 512:
+            refused += m.result == mavutil.mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    log.close()
+    assert mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE in commands and refused >= 1  # no home yet
+    assert mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM not in commands
