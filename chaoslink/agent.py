@@ -54,7 +54,7 @@ from .estimator import sigma as sigma_of
 from .motion import ray_directions, repulsion
 from .protocol import RX, Endpoint, chaos_tx, finite_values, is_chaos
 from .runs import load_scenario
-from .safety import Guard
+from .safety import Guard, Safety
 from .simulate import prepare
 from .topology import EventDetector
 from .vehicle import ACCEL_ONLY, POSITION_VELOCITY, Adapter, adapter_for
@@ -103,6 +103,12 @@ class Agent:
         self.sysid = index + 1
         self.site = ex.site_of(scenario)
         motion_accel = getattr(scenario.motion, "accel_max", 1.0)
+        # real time: without r for link_timeout s the vehicle is put in its hold mode
+        self.link_timeout = (scenario.safety or Safety()).link_timeout
+        self.last_r_wall: float | None = None
+        self.held = False     # in hold for a lost chaos link; back when r is back
+        self.holds = 0
+        self.next_resume = 0.0
         self.guard = Guard(scenario.safety, scale=self.site.scale,
                            fallback_accel=motion_accel) \
             if scenario.safety is not None else None
@@ -370,6 +376,7 @@ class Agent:
             bearings = np.zeros((count, count))
             bearings[self.i] = np.array(message.data[1 + count:1 + 2 * count], dtype=float)
             relay = ex.Relay(sigma, bearings)
+        self.last_r_wall = now
         if tick in self.sent_at:
             self.latency.append(now - self.sent_at.pop(tick))
         self.signal[tick] = (float(message.data[0]), relay)
@@ -415,8 +422,32 @@ class Agent:
     def _wall_of(self, tick: int) -> float:
         return self.started_wall + tick * self.period / self.time_scale
 
+    def _link_watch(self, now: float):
+        """Real time: hold the vehicle while the chaos link is lost, resume when r is back.
+
+        The chaos half goes on (the emulator needs our samples to come back); the motion
+        half streams zero setpoints meanwhile, which keeps a PX4 stream alive for the
+        return to OFFBOARD and which an autopilot in its hold mode ignores."""
+        if self.state != "flying" or self.last_r_wall is None:
+            return []
+        lost = now - self.last_r_wall > self.link_timeout
+        if lost and not self.held:
+            self.held, self.holds = True, self.holds + 1
+            log.warning("agent %d: no r for %.1f s: vehicle %d to its hold mode", self.i,
+                        now - self.last_r_wall, self.sysid)
+            return [self._command(mavlink.MAV_CMD_DO_SET_MODE,
+                                  *self.adapter.set_mode(self.adapter.hold_mode))]
+        if self.held and not lost:
+            if self.heartbeat is not None and self.adapter.following(self.heartbeat):
+                self.held = False
+                log.info("agent %d: r is back: vehicle %d follows again", self.i, self.sysid)
+            elif now >= self.next_resume:
+                self.next_resume = now + RETRY
+                return [self._command(mavlink.MAV_CMD_DO_SET_MODE, *self.adapter.set_mode())]
+        return []
+
     def _realtime(self, now: float):
-        out = []
+        out = self._link_watch(now)
         while self.state == "flying" and self.started_wall is not None and \
                 now >= self._wall_of(self.tick):
             k = self.tick
@@ -441,7 +472,8 @@ class Agent:
         lat = np.array(self.latency)
         return {"periods": self.tick, "missed": self.missed, "overruns": self.overruns,
                 "replies": len(lat), "latency_s": lat.round(7).tolist(),
-                "safety": dict(self.guard.counts) if self.guard is not None else {}}
+                "safety": dict(self.guard.counts) if self.guard is not None else {},
+                "holds": self.holds}
 
     def _period(self, k: int, telem: ex.Telemetry, ranges, signal, now: float | None = None):
         """Command, integrate, record, transmit: one exchange period from t_k (real time)."""
@@ -459,6 +491,8 @@ class Agent:
                          self.setup.kind == "tracks" else slice(None))
         if self.guard is not None:
             cmd = self._guarded(cmd, telem)
+        if self.held:  # the chaos link is lost: the vehicle holds (see _link_watch)
+            cmd = ex.Command(np.zeros((1, 2)))
         setpoint = self._setpoint(cmd.accel, round((t + self.period) * 1e3), cmd)
         self.last_setpoint = setpoint[1]
         _prune(self.telemetry, k)

@@ -47,12 +47,12 @@ class Adapter:
     def px4(self) -> bool:
         return self.autopilot == mavlink.MAV_AUTOPILOT_PX4
 
-    def set_mode(self) -> tuple[float, float, float]:
-        """COMMAND_LONG MAV_CMD_DO_SET_MODE params 1-3 for the follow mode."""
+    def set_mode(self, mode: int | None = None) -> tuple[float, float, float]:
+        """COMMAND_LONG MAV_CMD_DO_SET_MODE params 1-3 for ``mode`` (the follow mode)."""
+        mode = self.follow_mode if mode is None else mode
         if self.px4:
-            return float(CUSTOM), float((self.follow_mode >> 16) & 0xFF), \
-                float((self.follow_mode >> 24) & 0xFF)
-        return float(CUSTOM), float(self.follow_mode), 0.0
+            return float(CUSTOM), float((mode >> 16) & 0xFF), float((mode >> 24) & 0xFF)
+        return float(CUSTOM), float(mode), 0.0
 
     def mode_from_command(self, p1: float, p2: float, p3: float) -> int | None:
         """custom_mode requested by a DO_SET_MODE command (None if not a custom mode)."""

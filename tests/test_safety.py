@@ -125,3 +125,48 @@ def test_dry_run_connects_waits_for_the_estimate_reports_and_never_arms(tmp_path
     log.close()
     assert mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE in commands and refused >= 1  # no home yet
     assert mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM not in commands
+
+
+def test_a_lost_chaos_link_puts_the_vehicle_in_hold_and_it_follows_again_after():
+    """Real time on a virtual clock: every r from the emulator is lost between 6 s and
+    10 s. Each agent puts its vehicle in the hold mode once the link has been silent for
+    link_timeout (2 s), streams zero setpoints meanwhile, and has it follow again once r
+    is back; the run completes."""
+    from bus import Bus
+
+    from chaoslink.agent import Agent
+    from sitl.medium import Medium
+    from sitl.plant import Plant
+
+    scenario = load_scenario("five-robots", {"duration": 16.0, "coupling": "sampled",
+                                             "exchange_period": 0.05, "record_interval": 0.5})
+    bus = Bus()
+    plant = Plant(scenario, personality="px4", lockstep=False, clock_start=0.0)
+    medium = Medium(scenario, lockstep=False)
+    agents = [Agent(scenario, i, lockstep=False) for i in range(scenario.n_agents)]
+    codec, modes = ardupilotmega.MAVLink(None), []
+
+    def lossy(src, dst, data):
+        if src[0] == "plant":
+            message = codec.decode(bytearray(data))
+            if message.get_type() == "HEARTBEAT" and message.get_srcSystem() == 1:
+                modes.append((bus.now, int(message.custom_mode)))
+        return not (src[0] == "medium" and dst[0].startswith("agent") and 6.0 <= bus.now < 10.0)
+
+    bus.tap = lossy
+    bus.add("plant", plant)
+    bus.add("medium", medium)
+    for i, agent in enumerate(agents):
+        bus.add(f"agent{i}", agent)
+        bus.connect((f"agent{i}", "vehicle"), ("plant", f"vehicle-{i}"))
+        bus.connect((f"agent{i}", "medium"), ("medium", "agents"))
+        bus.connect(("medium", f"vehicle-{i}"), ("plant", f"vehicle-{i}"))
+    bus.run(lambda: all(a.done() for a in agents) and medium.finished, max_time=60.0,
+            step=0.01)
+    assert all(a.done() for a in agents) and [a.holds for a in agents] == [1] * 5
+    follow, hold = agents[0].adapter.follow_mode, agents[0].adapter.hold_mode
+    held = [t for t, mode in modes if mode == hold and t > 6.0]
+    back = [t for t, mode in modes if mode == follow and held and t > held[0]]
+    assert held and 7.9 <= held[0] < 8.5  # 2 s after the last r (relayed just before 6 s)
+    assert back and back[0] < 12.0        # r is back at 10 s; PX4 wants a second of stream
+    assert not any(a.held for a in agents)
