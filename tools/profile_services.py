@@ -21,13 +21,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT / "tests"), str(ROOT / "tools")]
 
-import bench_swarm  # noqa: E402
-from bus import Bus  # noqa: E402
+import bench_swarm
+from bus import Bus
 
-from chaoslink.agent import Agent  # noqa: E402
-from chaoslink.runs import load_scenario  # noqa: E402
-from sitl.medium import Medium  # noqa: E402
-from sitl.plant import Plant  # noqa: E402
+from chaoslink.agent import Agent
+from chaoslink.runs import load_scenario
+from sitl.medium import Medium
+from sitl.plant import Plant
 
 
 class Timed:
