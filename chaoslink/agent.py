@@ -58,10 +58,11 @@ from .safety import Guard, Safety
 from .simulate import prepare
 from .topology import EventDetector
 from .vehicle import ACCEL_ONLY, POSITION_VELOCITY, Adapter, adapter_for
-from .wire import SECTOR_DEG, SECTORS, ranges_from_cm, scan_offset, sector_of_ray
+from .wire import SECTOR_DEG, SECTORS, from_global, ranges_from_cm, scan_offset, sector_of_ray
 
 log = logging.getLogger("chaoslink.agent")
 RETRY = 0.25  # s between repeats of an unanswered command or message
+ORIGIN_TOLERANCE = 0.5  # m: a vehicle's local origin this close to the site's is the site's
 EPOCH_TICKS = 50  # real time: periods over which the plant's clock is still being locked to
 LEAD = 1  # lockstep: periods the motion may run ahead of the chaos (module docstring)
 COMPANION = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
@@ -120,6 +121,8 @@ class Agent:
         self.heartbeat = None
         self.statustexts: set[str] = set()
         self.home = None  # the vehicle's HOME_POSITION: it has a position estimate
+        self.origin: np.ndarray | None = None  # its local NED origin on the site, (1, 2)
+        self.last_local = None  # (time_boot_ms, position, velocity) in its local frame
         self.dry_run = dry_run  # stop before arming, with what would happen in self.report
         self.report: dict | None = None
         self.tick = 0         # the chaos half: the period whose r is awaited
@@ -205,12 +208,17 @@ class Agent:
             if not self.lockstep and self.state == "flying" and message.time_boot_ms > 0 \
                     and self.tick < EPOCH_TICKS:
                 self._lock_clock(now, message.time_boot_ms / 1e3)
-            site = self.site  # NED metres of the site's frame → workspace (y, z)
-            self.telemetry[tick] = ex.Telemetry(site.from_en(np.array([[message.y, message.x]])),
-                                                site.from_en(np.array([[message.vy,
-                                                                        message.vx]])))
+            site = self.site  # NED metres of the vehicle's frame → workspace (y, z)
+            local = site.from_en(np.array([[message.y, message.x]]))
+            velocity = site.from_en(np.array([[message.vy, message.vx]]))
+            self.last_local = (int(message.time_boot_ms), local[0], velocity[0])
+            if self.origin is not None and self.origin.any():
+                local = local + self.origin
+            self.telemetry[tick] = ex.Telemetry(local, velocity)
             if self.state == "configuring":
                 return self._advance_state(now)
+        if kind == "GLOBAL_POSITION_INT" and self.origin is None:
+            return self._locate_origin(message, now)
         if kind == "HOME_POSITION":
             self.home = message
             if self.state == "configuring":
@@ -243,7 +251,8 @@ class Agent:
         if self.state == "waiting" and hb is not None:
             self.state = "configuring"
             return self._configure()
-        if self.state == "configuring" and self.telemetry and self.home is not None:
+        if self.state == "configuring" and self.telemetry and self.home is not None \
+                and self.origin is not None:
             self.state = "arming"  # a position estimate: home is set on it
             if self.dry_run:
                 self.state, self.report = "done", self._dry_run_report()
@@ -260,6 +269,30 @@ class Agent:
             return [self._tx(0, now)]  # real time: the clock starts with the plant's
         return []
 
+    def _locate_origin(self, message, now: float):
+        """The vehicle's local NED origin on the site, from a GLOBAL_POSITION_INT and the
+        LOCAL_POSITION_NED of the same instant (or of a vehicle standing still).
+
+        Autopilots put local NED around their own EKF origin, one per vehicle; the site's
+        frame is everyone's. An origin within ORIGIN_TOLERANCE metres of the site's is
+        the site's (the SITL plant's: what is left is the wire's 1e-7° rounding)."""
+        if self.last_local is None:
+            return []
+        t_ms, local, velocity = self.last_local
+        still = float(np.hypot(*velocity)) * self.site.scale < 0.2
+        if abs(int(message.time_boot_ms) - t_ms) > 100 and not still:
+            return []
+        placed = from_global(np.array([message.lat]), np.array([message.lon]),
+                             np.array([message.alt]), self.site)[0]
+        offset = placed - local
+        if float(np.hypot(*offset)) * self.site.scale < ORIGIN_TOLERANCE:
+            offset = np.zeros(2)
+        self.origin = offset[None, :]
+        if offset.any():
+            log.info("agent %d: vehicle %d's local origin is at (%.2f, %.2f) on the site",
+                     self.i, self.sysid, *offset)
+        return self._advance_state(now) if self.state == "configuring" else []
+
     def _dry_run_report(self) -> dict:
         """What this agent found, and what it would do next (``--dry-run``)."""
         telem = self.telemetry[max(self.telemetry)]
@@ -271,6 +304,7 @@ class Agent:
                                                               & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
             "custom_mode": int(self.heartbeat.custom_mode),
             "position": [round(float(v), 3) for v in telem.p[0]],
+            "local_origin": [round(float(v), 3) for v in self.origin[0]],
             "home": [int(self.home.latitude), int(self.home.longitude), int(self.home.altitude)],
             "would": [
                 "arm (MAV_CMD_COMPONENT_ARM_DISARM), repeated until HEARTBEAT says armed",
@@ -303,6 +337,9 @@ class Agent:
         if self.home is None:  # autopilots set home once their estimator has a position
             out.append(self._command(mavlink.MAV_CMD_REQUEST_MESSAGE,
                                      mavlink.MAVLINK_MSG_ID_HOME_POSITION))
+        if self.origin is None:  # where the vehicle's local frame is on the site
+            out.append(self._command(mavlink.MAV_CMD_REQUEST_MESSAGE,
+                                     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT))
         return out
 
     def _retry(self, now: float):
@@ -348,7 +385,7 @@ class Agent:
     def _setpoint(self, accel: np.ndarray, t_ms: int, cmd: ex.Command | None = None):
         site = self.site  # workspace (y, z) → NED (north, east) metres of the site's frame
         if cmd is not None and cmd.position is not None:
-            p, v = site.to_en(cmd.position[0]), site.to_en(cmd.velocity[0])
+            p, v = site.to_en(cmd.position[0] - self.origin[0]), site.to_en(cmd.velocity[0])
             message = mavlink.MAVLink_set_position_target_local_ned_message(
                 t_ms, self.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, POSITION_VELOCITY,
                 float(p[1]), float(p[0]), -float(site.altitude),

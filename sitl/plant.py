@@ -146,7 +146,7 @@ class Plant:
     def __init__(self, scenario, *, personality: str = "px4", lockstep: bool = True,
                  time_scale: float = 1.0, clock_start: float = 0.0,
                  recorder=None, free_run: bool = False, frame: str = "copter",
-                 position_delay: float = 0.0) -> None:
+                 position_delay: float = 0.0, local_origin: str = "site") -> None:
         self.sc = scenario
         self.setup = prepare(scenario)
         self.site = ex.site_of(scenario)
@@ -156,6 +156,11 @@ class Plant:
         init = self.setup.initial
         self.p, self.v = init.p.copy(), init.v.copy()
         self.home = self.p.copy()
+        if local_origin not in ("site", "boot"):
+            raise ValueError(f"local_origin {local_origin!r}: 'site' or 'boot'")
+        # local NED around the site's origin, or (as autopilots do) around where each
+        # vehicle booted: its EKF origin, a different one per vehicle
+        self.local_origin = self.home.copy() if local_origin == "boot" else None
         self.k_ex = max(1, self.setup.exchange_every or scenario.exchange_steps or 1)
         self.period = self.k_ex * scenario.dt
         self.tick = 0
@@ -375,6 +380,8 @@ class Plant:
         site = self.site  # NED (north, east) metres of the site's frame → workspace (y, z)
         position = None if mask & IGNORE_POSITION == IGNORE_POSITION else \
             site.from_en(np.array([sp.y, sp.x], dtype=float))
+        if position is not None and self.local_origin is not None:
+            position = position + self.local_origin[vehicle.index]
         velocity = None if mask & IGNORE_VELOCITY == IGNORE_VELOCITY else \
             site.from_en(np.array([sp.vy, sp.vx], dtype=float))
         accel = None if mask & IGNORE_ACCEL == IGNORE_ACCEL else \
@@ -531,6 +538,8 @@ class Plant:
             (east, north), (ve, vn) = self.site.to_en(self.p[i]).tolist(), \
                 self.site.to_en(self.v[i]).tolist()
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            if self.local_origin is not None:
+                east, north = self.site.to_en(self.p[i] - self.local_origin[i]).tolist()
             return mavlink.MAVLink_local_position_ned_message(
                 t_ms, north, east, -float(self.site.altitude), vn, ve, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
@@ -557,7 +566,9 @@ class Plant:
             return mavlink.MAVLink_extended_sys_state_message(0, landed)
         if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
             lat, lon, alt = to_global(self.home[i][None, :], self.site)
-            east, north = self.site.to_en(self.home[i]).tolist()
+            local = self.home[i] if self.local_origin is None else \
+                self.home[i] - self.local_origin[i]
+            east, north = self.site.to_en(local).tolist()
             return mavlink.MAVLink_home_position_message(
                 int(lat[0]), int(lon[0]), int(alt[0]), north, east, -float(self.site.altitude),
                 [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
@@ -617,6 +628,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--personality", choices=PERSONALITIES, default="px4")
     parser.add_argument("--frame", choices=sorted(FRAMES), default="copter",
                         help="HEARTBEAT type; an ardupilot rover numbers GUIDED 15")
+    parser.add_argument("--local-origin", choices=("site", "boot"), default="site",
+                        help="local NED around the site's origin, or around where each "
+                             "vehicle booted (its own EKF origin, as autopilots do)")
     parser.add_argument("--position-delay", type=float, default=0.0, metavar="S",
                         help="s after boot before the vehicle has a position estimate "
                              "(until then no HOME_POSITION and arming is refused)")
@@ -635,7 +649,7 @@ def main(argv: list[str] | None = None) -> int:
     plant = Plant(scenario, personality=args.personality, lockstep=not realtime,
                   time_scale=args.time_scale, clock_start=time.monotonic(), recorder=recorder,
                   free_run=args.free_run, frame=args.frame,
-                  position_delay=args.position_delay)
+                  position_delay=args.position_delay, local_origin=args.local_origin)
     transports = {plant.link(i): UdpTransport(parse(f"udpin:{args.host}:"
                                                     f"{port_of(args.base_port, i)}"))
                   for i in range(scenario.n_agents)}

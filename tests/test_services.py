@@ -188,3 +188,20 @@ def test_a_rotated_scaled_site_flies_the_same_workspace_run():
     assert np.hypot(y - plant.p[0][0], z - plant.p[0][1]) < 0.01  # 1e-7 deg ≈ 1 cm
     east, north = site.to_en(np.array([1.0, 0.0]))
     assert (east, north) == pytest.approx((2.5 * np.sin(np.radians(30)), 2.5 * np.cos(np.radians(30))))
+
+
+def test_vehicles_with_their_own_local_origins_are_placed_on_the_site():
+    """Autopilots put LOCAL_POSITION_NED around where they booted, each its own origin.
+    The agents find each origin from GLOBAL_POSITION_INT and fly the same workspace run
+    (up to the float32 rounding of other numbers on the wire); with the site's origin
+    (the default) they find none, and the run is bit for bit (the tests above)."""
+    scenario = load_scenario("five-robots", {"duration": 5.0, "coupling": "sampled",
+                                             "exchange_period": 0.05, "record_interval": 0.5})
+    _, plant, medium, agents = _swarm(scenario, "px4", local_origin="boot")
+    assert medium.finished and all(a.done() for a in agents)
+    origins = np.array([a.origin[0] for a in agents])
+    assert np.max(np.abs(origins - plant.home)) < 0.02  # where each booted, to ~1 cm
+    trace = simulate(scenario)
+    x = np.array([a.samples.x for a in agents]).transpose(1, 0, 2)
+    assert np.max(np.abs(x - trace.x)) < 1e-3
+    assert np.max(np.abs(plant.p - trace.p[-1])) < 0.05
