@@ -58,7 +58,14 @@ from .safety import Guard, Safety
 from .simulate import prepare
 from .topology import EventDetector
 from .vehicle import ACCEL_ONLY, POSITION_VELOCITY, Adapter, adapter_for
-from .wire import SECTOR_DEG, SECTORS, from_global, ranges_from_cm, scan_offset, sector_of_ray
+from .wire import (
+    SECTOR_DEG,
+    SECTORS,
+    from_global,
+    ranges_from_cm,
+    scan_offset,
+    sector_of_ray,
+)
 
 log = logging.getLogger("chaoslink.agent")
 RETRY = 0.25  # s between repeats of an unanswered command or message
