@@ -81,6 +81,11 @@ SIM_STREAMS = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.1,
                mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: 0.1}
 
 PERSONALITIES = ("px4", "ardupilot")
+# REQUEST_DATA_STREAM groups, as ArduPilot fills them (of what the plant streams)
+DATA_STREAMS = {mavlink.MAV_DATA_STREAM_POSITION: (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                                                   mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT),
+                mavlink.MAV_DATA_STREAM_EXTRA1: (mavlink.MAVLINK_MSG_ID_ATTITUDE,),
+                mavlink.MAV_DATA_STREAM_EXTRA3: (mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE,)}
 # what each autopilot says when it refuses to arm without a position estimate (ArduPilot's
 # pre-arm text; PX4's commander words it its own way, this is close)
 NO_POSITION = {"ardupilot": "PreArm: Need Position Estimate",
@@ -297,6 +302,10 @@ class Plant:
                     mavlink.MAV_SEVERITY_CRITICAL, text.encode()), peer))
             self.notices.clear()
             return out
+        if kind == "REQUEST_DATA_STREAM" and message.target_system in (0, vehicle.index + 1) \
+                and not vehicle.adapter.px4:  # ArduPilot's stream groups (MAVProxy asks so)
+            self._data_stream(streams, message)
+            return []
         if kind == "SET_POSITION_TARGET_LOCAL_NED" and \
                 message.target_system in (0, vehicle.index + 1):
             self._setpoint(vehicle, message, now)
@@ -360,6 +369,21 @@ class Plant:
             result = mavlink.MAV_RESULT_UNSUPPORTED
         return mavlink.MAVLink_command_ack_message(c, result, 0, 0, cmd.get_srcSystem(),
                                                    cmd.get_srcComponent())
+
+    @staticmethod
+    def _data_stream(streams: Streams, request) -> None:
+        """REQUEST_DATA_STREAM: a group of streams at a rate in Hz (0 or stop: off), as
+        ArduPilot's SRx_ groups (POSITION: the positions; EXTRA1: ATTITUDE)."""
+        group = DATA_STREAMS.get(int(request.req_stream_id), ())
+        if int(request.req_stream_id) == mavlink.MAV_DATA_STREAM_ALL:
+            group = tuple(SIM_STREAMS)
+        rate = float(request.req_message_rate)
+        for msg_id in group:
+            if request.start_stop and rate > 0:
+                streams.intervals[msg_id] = 1.0 / rate
+            else:
+                streams.intervals[msg_id] = None
+            streams.next_due.pop(msg_id, None)
 
     def has_position(self, now: float) -> bool:
         """The estimator has a position (``position_delay`` after boot)."""

@@ -24,10 +24,20 @@ PORTS = iter(range(41000, 42000, 100))
 
 @pytest.fixture
 def plant():
-    """A free-running five-robots plant; yields its base port."""
+    """A free-running five-robots plant (PX4 copters); yields its base port."""
+    yield from _plant_process()
+
+
+@pytest.fixture
+def rover_plant():
+    """The same plant as ArduPilot rovers (streams off until asked, GUIDED is 15)."""
+    yield from _plant_process("--personality", "ardupilot", "--frame", "rover")
+
+
+def _plant_process(*options: str):
     base = next(PORTS)
     process = subprocess.Popen([sys.executable, "-m", "sitl.plant", "--scenario", "five-robots",
-                                "--free-run", "--base-port", str(base)],
+                                "--free-run", "--base-port", str(base), *options],
                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 60
     while _free(base + 40) and time.monotonic() < deadline:  # the last vehicle's port bound
@@ -37,6 +47,20 @@ def plant():
     process.terminate()
     _, stderr = process.communicate(timeout=10)
     assert process.returncode == 0 and b"Traceback" not in stderr, stderr.decode()[-2000:]
+
+
+def _heartbeats(port: int, seconds: float = 2.5) -> list:
+    """The HEARTBEATs a vehicle sends a new ground station for ``seconds``."""
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=254)
+    gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID,
+                           0, 0, 0)
+    beats, deadline = [], time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        m = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+        if m is not None:
+            beats.append(m)
+    gcs.close()
+    return beats
 
 
 def _free(port: int) -> bool:
@@ -85,7 +109,11 @@ def test_mavproxy_headless_sees_and_arms_a_sitl_vehicle(plant, tmp_path):
     assert beats[-1].base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 
-def test_mavsdk_discovers_reads_arms_and_flies_offboard(plant):
+@pytest.mark.parametrize("fixture, mode", [("plant", (6 << 16)), ("rover_plant", 15)])
+def test_mavsdk_discovers_reads_arms_and_flies_offboard(fixture, mode, request):
+    """MAVSDK flies a PX4 copter in OFFBOARD and an ArduPilot rover in GUIDED (15): its
+    offboard plugin picks the mode from the vehicle's HEARTBEAT, as our agent does."""
+    plant = request.getfixturevalue(fixture)
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.offboard import Offboard, VelocityNedYaw
@@ -100,6 +128,8 @@ def test_mavsdk_discovers_reads_arms_and_flies_offboard(plant):
         system = sdk.first_autopilot(15.0)
         assert system is not None and system.get_system_id() == 3
         telemetry = Telemetry(system)
+        telemetry.set_rate_position(10.0)  # ArduPilot streams nothing until asked
+        telemetry.set_rate_position_velocity_ned(10.0)
         deadline = time.monotonic() + 10
         while math.isnan(telemetry.position().latitude_deg) and time.monotonic() < deadline:
             time.sleep(0.1)
@@ -119,6 +149,8 @@ def test_mavsdk_discovers_reads_arms_and_flies_offboard(plant):
         assert moved.position.east_m - start.east_m > 3.0  # it really flew east
         assert abs(moved.position.north_m - start.north_m) < 0.05
         assert moved.velocity.east_m_s == pytest.approx(2.0, abs=0.1)
+        beats = _heartbeats(plant + 20)  # a second ground station joins meanwhile
+        assert beats and {b.custom_mode for b in beats} == {mode}  # the follow mode
     finally:
         sdk.destroy()
 

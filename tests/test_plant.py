@@ -257,3 +257,28 @@ def test_the_adapter_follows_the_autopilot_and_the_vehicle_type(autopilot, kind,
     adapter = adapter_for(mavlink.MAVLink_heartbeat_message(kind, autopilot, 0, 0, 0, 3))
     assert adapter.name == name
     assert adapter.follow_mode == {"px4": PX4.follow_mode, "ardupilot": 4}.get(name, 15)
+
+
+@pytest.mark.parametrize("personality, streams", [("ardupilot", True), ("px4", False)])
+def test_request_data_stream_starts_ardupilots_position_group(personality, streams):
+    """ArduPilot streams by group at a rate (what MAVProxy asks for); PX4 ignores it."""
+    plant = _plant(personality)
+    gcs = Gcs(plant)
+    gcs.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 0.0)
+    for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                   mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):
+        gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1.0, now=0.0)  # all off
+    gcs.send(mavlink.MAVLink_request_data_stream_message(
+        1, 1, mavlink.MAV_DATA_STREAM_POSITION, 5, 1), 0.0)
+    t = 0.0
+    while t < 2.0:
+        gcs.tick(t)
+        t = round(t + 0.01, 9)
+    assert (gcs.count("GLOBAL_POSITION_INT") >= 9) == streams  # 5 Hz for 2 s
+    assert (gcs.count("LOCAL_POSITION_NED") >= 9) == streams
+    gcs.send(mavlink.MAVLink_request_data_stream_message(
+        1, 1, mavlink.MAV_DATA_STREAM_POSITION, 5, 0), t)
+    before = gcs.count("GLOBAL_POSITION_INT")
+    for k in range(100):
+        gcs.tick(t + 0.01 * k)
+    assert gcs.count("GLOBAL_POSITION_INT") == before  # stopped
