@@ -131,7 +131,9 @@ def test_mavsdk_discovers_reads_arms_and_flies_offboard(fixture, mode, request):
         telemetry.set_rate_position(10.0)  # ArduPilot streams nothing until asked
         telemetry.set_rate_position_velocity_ned(10.0)
         deadline = time.monotonic() + 10
-        while math.isnan(telemetry.position().latitude_deg) and time.monotonic() < deadline:
+        while (math.isnan(telemetry.position().latitude_deg)  # both streams in: asked
+               or math.isnan(telemetry.position_velocity_ned().position.north_m)) \
+                and time.monotonic() < deadline:                 # one after the other
             time.sleep(0.1)
         position = telemetry.position()
         assert position.latitude_deg == pytest.approx(lat[0] / 1e7, abs=2e-7)
