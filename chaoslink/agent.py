@@ -131,6 +131,7 @@ class Agent:
         self.origin: np.ndarray | None = None  # its local NED origin on the site, (1, 2)
         self.last_local = None  # (time_boot_ms, position, velocity) in its local frame
         self.dry_run = dry_run  # stop before arming, with what would happen in self.report
+        self.farewell_sent = False
         self.report: dict | None = None
         self.tick = 0         # the chaos half: the period whose r is awaited
         self.motion_tick = 0  # the motion half: the period whose setpoint is next
@@ -299,6 +300,22 @@ class Agent:
             log.info("agent %d: vehicle %d's local origin is at (%.2f, %.2f) on the site",
                      self.i, self.sysid, *offset)
         return self._advance_state(now) if self.state == "configuring" else []
+
+    def farewell(self):
+        """What ``[safety] on_exit`` asks of the vehicle when this agent ends (at the end of
+        the run, or stopped): its hold mode, a landing, or disarming. Sent once, at once."""
+        if self.farewell_sent or self.heartbeat is None or self.adapter is None:
+            return []
+        self.farewell_sent = True
+        action = self.sc.safety.on_exit if self.sc.safety is not None else "none"
+        if action == "hold":
+            return [self._command(mavlink.MAV_CMD_DO_SET_MODE,
+                                  *self.adapter.set_mode(self.adapter.hold_mode))]
+        if action == "land":
+            return [self._command(mavlink.MAV_CMD_NAV_LAND)]
+        if action == "disarm":
+            return [self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)]
+        return []
 
     def _dry_run_report(self) -> dict:
         """What this agent found, and what it would do next (``--dry-run``)."""
@@ -565,7 +582,7 @@ class Agent:
         _prune(self.signal, min(k, self.motion_tick))
         if k >= self.ticks_total:
             self.state = "done"
-            return []
+            return self.farewell()
         K.chaos_steps(self.prm, self.x, self.m, self.n, r_held, self.k_ex)
         if not (np.all(np.isfinite(self.x)) and np.all(np.isfinite(self.m))
                 and np.all(np.isfinite(self.n))):  # as chaoslink simulate stops: by name
@@ -725,6 +742,12 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", exc)
         return 5
     finally:
+        for agent in agents:  # stopped by a signal: [safety] on_exit still goes out
+            for link, data, peer in agent.farewell():
+                try:
+                    transports[f"{agent.i}:{link}" if several else link].send(data, peer)
+                except (OSError, KeyError):
+                    pass  # the link is gone: the autopilot's own timeout holds the vehicle
         for f in files:
             f.close()
         for transport in transports.values():

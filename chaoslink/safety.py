@@ -30,6 +30,9 @@ import numpy as np
 from .errors import ScenarioError
 
 
+ON_EXIT = ("none", "hold", "land", "disarm")
+
+
 @dataclass(frozen=True)
 class Safety:
     fence: tuple[float, float, float, float] | None = None
@@ -37,6 +40,8 @@ class Safety:
     max_speed: float | None = None  # m/s
     max_accel: float | None = None  # m/s²
     link_timeout: float = 2.0     # s (real time) without r before the vehicle is held
+    on_exit: str = "none"         # when the agent ends: none (the autopilot's timeout
+                                  # holds), hold, land or disarm
 
     def __post_init__(self) -> None:
         if self.fence is not None:
@@ -49,6 +54,9 @@ class Safety:
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise ScenarioError(f"must be a positive number, got {value!r}", key=key,
                                     fix=f"e.g. {key} = 2.0, or leave it out for no limit")
+        if self.on_exit not in ON_EXIT:
+            raise ScenarioError(f"unknown {self.on_exit!r}", key="on_exit",
+                                fix=f"one of {', '.join(ON_EXIT)}")
         for key in ("fence_margin", "link_timeout"):
             value = getattr(self, key)
             if not (math.isfinite(value) and value >= 0):

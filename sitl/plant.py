@@ -81,6 +81,7 @@ SIM_STREAMS = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.1,
                mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE: 0.1}
 
 PERSONALITIES = ("px4", "ardupilot")
+LAND_MODE = {"px4": (4 << 16) | (6 << 24), "ardupilot": 9}  # PX4 AUTO_LAND, ArduCopter LAND
 # REQUEST_DATA_STREAM groups, as ArduPilot fills them (of what the plant streams)
 DATA_STREAMS = {mavlink.MAV_DATA_STREAM_POSITION: (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                                                    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT),
@@ -331,6 +332,12 @@ class Plant:
                 vehicle.armed = cmd.param1 >= 0.5
                 if not vehicle.armed:
                     vehicle.setpoint = None
+        elif c == mavlink.MAV_CMD_NAV_LAND:
+            if vehicle.adapter.name == "ardupilot-rover":
+                result = mavlink.MAV_RESULT_UNSUPPORTED  # a rover has no LAND: HOLD it
+            else:  # on the ground at once (the plant has no height): landed, disarmed
+                vehicle.mode = LAND_MODE[vehicle.adapter.name]
+                vehicle.armed, vehicle.setpoint = False, None
         elif c == mavlink.MAV_CMD_DO_SET_MODE:
             mode = vehicle.adapter.mode_from_command(cmd.param1, cmd.param2, cmd.param3)
             if mode is None:

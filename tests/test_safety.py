@@ -170,3 +170,22 @@ def test_a_lost_chaos_link_puts_the_vehicle_in_hold_and_it_follows_again_after()
     assert held and 7.9 <= held[0] < 8.5  # 2 s after the last r (relayed just before 6 s)
     assert back and back[0] < 12.0        # r is back at 10 s; PX4 wants a second of stream
     assert not any(a.held for a in agents)
+
+
+@pytest.mark.parametrize("personality, frame, on_exit, armed, mode", [
+    ("px4", "copter", "disarm", False, None), ("ardupilot", "copter", "hold", True, 5),
+    ("px4", "copter", "land", False, (4 << 16) | (6 << 24)), ("ardupilot", "copter", "land", False, 9),
+    ("ardupilot", "rover", "land", True, 15),   # a rover has no LAND: refused, still GUIDED
+    ("px4", "copter", "none", True, 6 << 16)])  # the autopilot's own timeout will hold it
+def test_on_exit_leaves_the_vehicle_as_the_scenario_asks(personality, frame, on_exit, armed, mode):
+    base = load_scenario("five-robots", {"duration": 2.0, "coupling": "sampled",
+                                         "exchange_period": 0.05, "record_interval": 0.5})
+    scenario = dataclasses.replace(base, safety=Safety(on_exit=on_exit))
+    bus, plant, medium, agents = _swarm(scenario, personality, frame=frame)
+    assert medium.finished and all(a.done() for a in agents)
+    bus.run(lambda: not bus.queue, max_time=bus.now + 1.0)  # what the agents said last
+    assert all(v.armed == armed for v in plant.vehicles)
+    if mode is not None:
+        assert {v.mode for v in plant.vehicles} == {mode}
+    with pytest.raises(ScenarioError, match="on_exit"):
+        Safety(on_exit="crash")
