@@ -29,7 +29,6 @@ import numpy as np
 
 from .errors import ScenarioError
 
-
 ON_EXIT = ("none", "hold", "land", "disarm")
 
 
