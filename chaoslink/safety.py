@@ -72,11 +72,6 @@ class Guard:
     fallback_accel: float = 1.0   # braking where no max_accel is set (workspace units/s²)
     counts: collections.Counter = field(default_factory=collections.Counter)
 
-    @property
-    def active(self) -> bool:
-        s = self.safety
-        return s.fence is not None or s.max_speed is not None or s.max_accel is not None
-
     def _brake(self) -> float:
         a = self.safety.max_accel
         return a / self.scale if a is not None else self.fallback_accel

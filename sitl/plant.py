@@ -563,14 +563,13 @@ class Plant:
     def _message(self, vehicle: Vehicle, msg_id: int):
         i = vehicle.index
         t_ms = int(round(self.sim * 1e3))
+        local = self._local(i, self.p[i])
         if self.site.identity:  # Python floats: cheap
-            (east, north), (ve, vn) = self.p[i].tolist(), self.v[i].tolist()
+            (east, north), (ve, vn) = local.tolist(), self.v[i].tolist()
         else:  # the site's one frame, in metres
-            (east, north), (ve, vn) = self.site.to_en(self.p[i]).tolist(), \
+            (east, north), (ve, vn) = self.site.to_en(local).tolist(), \
                 self.site.to_en(self.v[i]).tolist()
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            if self.local_origin is not None:
-                east, north = self.site.to_en(self.p[i] - self.local_origin[i]).tolist()
             return mavlink.MAVLink_local_position_ned_message(
                 t_ms, north, east, -float(self.site.altitude), vn, ve, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
@@ -597,9 +596,7 @@ class Plant:
             return mavlink.MAVLink_extended_sys_state_message(0, landed)
         if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
             lat, lon, alt = to_global(self.home[i][None, :], self.site)
-            local = self.home[i] if self.local_origin is None else \
-                self.home[i] - self.local_origin[i]
-            east, north = self.site.to_en(local).tolist()
+            east, north = self.site.to_en(self._local(i, self.home[i])).tolist()
             return mavlink.MAVLink_home_position_message(
                 int(lat[0]), int(lon[0]), int(alt[0]), north, east, -float(self.site.altitude),
                 [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
@@ -610,6 +607,10 @@ class Plant:
                 CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
                 vehicle.index + 1)
         raise ValueError(f"message {msg_id} is not one the plant sends")
+
+    def _local(self, i: int, point: np.ndarray) -> np.ndarray:
+        """A workspace point relative to vehicle ``i``'s local NED origin."""
+        return point if self.local_origin is None else point - self.local_origin[i]
 
     def _global(self):
         """Every vehicle's GLOBAL_POSITION_INT fields, converted once per simulation time

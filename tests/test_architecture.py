@@ -8,7 +8,7 @@ import pytest
 CORE = ["oscillators", "estimator", "geometry", "channel", "motion", "tracks", "formation",
         "integrate", "topology", "metrics", "simulate", "kernel", "scenario", "stability",
         # the swarm's sans-I/O parts: what crosses the wire, the MAVLink codec, adapters
-        "exchange", "wire", "protocol", "vehicle"]
+        "exchange", "wire", "protocol", "vehicle", "safety"]
 FORBIDDEN = {"socket", "threading", "time", "logging", "rerun", "asyncio", "selectors",
              "multiprocessing", "subprocess"}
 

@@ -134,16 +134,9 @@ def test_a_lost_chaos_link_puts_the_vehicle_in_hold_and_it_follows_again_after()
     is back; the run completes."""
     from bus import Bus
 
-    from chaoslink.agent import Agent
-    from sitl.medium import Medium
-    from sitl.plant import Plant
-
     scenario = load_scenario("five-robots", {"duration": 16.0, "coupling": "sampled",
                                              "exchange_period": 0.05, "record_interval": 0.5})
     bus = Bus()
-    plant = Plant(scenario, personality="px4", lockstep=False, clock_start=0.0)
-    medium = Medium(scenario, lockstep=False)
-    agents = [Agent(scenario, i, lockstep=False) for i in range(scenario.n_agents)]
     codec, modes = ardupilotmega.MAVLink(None), []
 
     def lossy(src, dst, data):
@@ -153,16 +146,8 @@ def test_a_lost_chaos_link_puts_the_vehicle_in_hold_and_it_follows_again_after()
                 modes.append((bus.now, int(message.custom_mode)))
         return not (src[0] == "medium" and dst[0].startswith("agent") and 6.0 <= bus.now < 10.0)
 
-    bus.tap = lossy
-    bus.add("plant", plant)
-    bus.add("medium", medium)
-    for i, agent in enumerate(agents):
-        bus.add(f"agent{i}", agent)
-        bus.connect((f"agent{i}", "vehicle"), ("plant", f"vehicle-{i}"))
-        bus.connect((f"agent{i}", "medium"), ("medium", "agents"))
-        bus.connect(("medium", f"vehicle-{i}"), ("plant", f"vehicle-{i}"))
-    bus.run(lambda: all(a.done() for a in agents) and medium.finished, max_time=60.0,
-            step=0.01)
+    _, _, _, agents = _swarm(scenario, "px4", tap=lossy, bus=bus, lockstep=False,
+                             max_time=60.0, step=0.01)
     assert all(a.done() for a in agents) and [a.holds for a in agents] == [1] * 5
     follow, hold = agents[0].adapter.follow_mode, agents[0].adapter.hold_mode
     held = [t for t, mode in modes if mode == hold and t > 6.0]

@@ -20,12 +20,13 @@ from sitl.plant import Plant
 
 
 def _swarm(scenario, personality="px4", tap=None, per_process=None, bus=None, max_time=300,
-           **plant):
+           lockstep=True, step=0.05, **plant):
     bus = bus or Bus()
     bus.tap = tap
-    plant = Plant(scenario, personality=personality, clock_start=0.0, **plant)
-    medium = Medium(scenario)
-    agents = [Agent(scenario, i) for i in range(scenario.n_agents)]
+    plant = Plant(scenario, personality=personality, lockstep=lockstep, clock_start=0.0,
+                  **plant)
+    medium = Medium(scenario, lockstep=lockstep)
+    agents = [Agent(scenario, i, lockstep=lockstep) for i in range(scenario.n_agents)]
     bus.add("plant", plant)
     bus.add("medium", medium)
     for i, agent in enumerate(agents):
@@ -39,7 +40,8 @@ def _swarm(scenario, personality="px4", tap=None, per_process=None, bus=None, ma
         bus.connect((name, f"{prefix}vehicle"), ("plant", f"vehicle-{i}"))
         bus.connect((name, f"{prefix}medium"), ("medium", "agents"))
         bus.connect(("medium", f"vehicle-{i}"), ("plant", f"vehicle-{i}"))
-    bus.run(lambda: all(a.done() for a in agents) and medium.finished, max_time=max_time)
+    bus.run(lambda: all(a.done() for a in agents) and medium.finished, max_time=max_time,
+            step=step)
     return bus, plant, medium, agents
 
 
