@@ -15,6 +15,13 @@ The agent flies its vehicle exactly as it would a real autopilot (through
     arming    → HEARTBEAT armed      → prestreaming (PX4: setpoints for 1 s) → moding
     moding    → HEARTBEAT in GUIDED/OFFBOARD → flying
 
+A copter on the ground (LOCAL_POSITION_NED below half the site's flight altitude) takes
+off first, where its autopilot takes MAV_CMD_NAV_TAKEOFF: PX4 once armed (arming →
+taking_off → prestreaming), ArduCopter in GUIDED (moding → taking_off → flying). The
+command is repeated until acknowledged; the climb is done when the vehicle reports 95 %
+of the altitude. In flight an acceleration setpoint's vertical part holds that altitude
+(a damped spring on the reported height; zero at the altitude).
+
 Each transition is confirmed from HEARTBEAT, not from a COMMAND_ACK (ArduPilot silently
 ignores setpoints outside GUIDED). While flying, every exchange period t_k it needs
 three things stamped t_k: its vehicle's position (and scan), and r_i from the medium.
@@ -22,7 +29,10 @@ With them it commands the vehicle (:func:`chaoslink.exchange.command`), integrat
 oscillator and estimator over the period with r held (the same compiled step as the
 in-process sampled mode), records, and transmits H(x_i), σ_i for t_{k+1}. In lockstep
 it waits for those inputs and repeats its own last messages if they do not come; in
-real time a timer drives it and the last inputs are held.
+real time a timer drives it and the last inputs are held. The real-time clock starts
+when r for period 0 comes back: the medium relays period 0 once every agent's first
+sample is in, so all agents start together, on no vehicle's clock (an autopilot's
+time_boot_ms counts from its own boot, a different one per vehicle).
 
 The period has two halves that need different inputs: the *motion* (the setpoint for
 [t_k, t_{k+1}]) needs the vehicle's telemetry, and r only where the command uses what
@@ -39,6 +49,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import struct
 import time
 from dataclasses import dataclass, field
@@ -57,7 +68,7 @@ from .runs import load_scenario
 from .safety import Guard, Safety
 from .simulate import prepare
 from .topology import EventDetector
-from .vehicle import ACCEL_ONLY, POSITION_VELOCITY, Adapter, adapter_for
+from .vehicle import ACCEL_ONLY, HOVERING_TYPES, POSITION_VELOCITY, Adapter, adapter_for
 from .wire import (
     SECTOR_DEG,
     SECTORS,
@@ -70,11 +81,14 @@ from .wire import (
 log = logging.getLogger("chaoslink.agent")
 RETRY = 0.25  # s between repeats of an unanswered command or message
 ORIGIN_TOLERANCE = 0.5  # m: a vehicle's local origin this close to the site's is the site's
-EPOCH_TICKS = 50  # real time: periods over which the plant's clock is still being locked to
 LEAD = 1  # lockstep: periods the motion may run ahead of the chaos (module docstring)
 COMPANION = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 
-STATES = ("waiting", "configuring", "arming", "prestreaming", "moding", "flying", "done")
+STATES = ("waiting", "configuring", "arming", "taking_off", "prestreaming", "moding", "flying",
+          "done")
+TAKEOFF_BELOW = 0.5   # of the flight altitude: a hovering vehicle this low is on the ground
+TAKEOFF_DONE = 0.95   # of the flight altitude: the climb is over
+ALT_KP, ALT_KD = 1.0, 1.4  # altitude hold: 1/s², 1/s (damping ratio 0.7)
 
 
 @dataclass
@@ -130,6 +144,9 @@ class Agent:
         self.home = None  # the vehicle's HOME_POSITION: it has a position estimate
         self.origin: np.ndarray | None = None  # its local NED origin on the site, (1, 2)
         self.last_local = None  # (time_boot_ms, position, velocity) in its local frame
+        self.height, self.climb_rate = 0.0, 0.0  # m above its local origin, m/s up
+        self.takeoff_to: float | None = None  # a take-off pending or climbing, to this height
+        self.takeoff_acked = False
         self.dry_run = dry_run  # stop before arming, with what would happen in self.report
         self.farewell_sent = False
         self.report: dict | None = None
@@ -213,17 +230,17 @@ class Agent:
             return self._advance_state(now)
         if kind == "LOCAL_POSITION_NED":
             tick = self._tick_of_ms(message.time_boot_ms)
-            if not self.lockstep and self.state == "flying" and message.time_boot_ms > 0 \
-                    and self.tick < EPOCH_TICKS:
-                self._lock_clock(now, message.time_boot_ms / 1e3)
+            if not self.lockstep:  # real time flies on the latest: an autopilot's
+                self.telemetry.clear()  # time_boot_ms counts from its own boot
             site = self.site  # NED metres of the vehicle's frame → workspace (y, z)
             local = site.from_en(np.array([[message.y, message.x]]))
             velocity = site.from_en(np.array([[message.vy, message.vx]]))
             self.last_local = (int(message.time_boot_ms), local[0], velocity[0])
+            self.height, self.climb_rate = -float(message.z), -float(message.vz)
             if self.origin is not None and self.origin.any():
                 local = local + self.origin
             self.telemetry[tick] = ex.Telemetry(local, velocity)
-            if self.state == "configuring":
+            if self.state in ("configuring", "taking_off"):
                 return self._advance_state(now)
         if kind == "GLOBAL_POSITION_INT" and self.origin is None:
             return self._locate_origin(message, now)
@@ -231,6 +248,9 @@ class Agent:
             self.home = message
             if self.state == "configuring":
                 return self._advance_state(now)
+            return []
+        if kind == "COMMAND_ACK" and message.command == mavlink.MAV_CMD_NAV_TAKEOFF:
+            self.takeoff_acked = message.result == mavlink.MAV_RESULT_ACCEPTED
             return []
         if kind == "STATUSTEXT":  # why the autopilot refused something: said once
             text = message.text if isinstance(message.text, str) else \
@@ -245,6 +265,8 @@ class Agent:
             if increment != SECTOR_DEG or abs(offset_error) > 0.01:
                 self.vehicle_link.drops["scan_layout"] += 1  # sectors not where ours are
                 return []
+            if not self.lockstep:
+                self.scans.clear()
             self.scans[self._tick_of_ms(message.time_usec / 1000.0)] = self._ranges(message)
         return []
 
@@ -262,20 +284,39 @@ class Agent:
         if self.state == "configuring" and self.telemetry and self.home is not None \
                 and self.origin is not None:
             self.state = "arming"  # a position estimate: home is set on it
+            altitude = float(self.site.altitude)
+            if hb.type in HOVERING_TYPES and self.height < TAKEOFF_BELOW * altitude:
+                self.takeoff_to = altitude  # on the ground: take off first
             if self.dry_run:
                 self.state, self.report = "done", self._dry_run_report()
                 return []
         if self.state == "arming" and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
+            if self.takeoff_to is not None and not self.adapter.takeoff_in_follow_mode:
+                self.state = "taking_off"  # PX4: NAV_TAKEOFF once armed, then OFFBOARD
+                return self._retry(now)
             self.state = "prestreaming"
             self.prestream_until = now + self.adapter.prestream
         if self.state == "moding" and self.adapter.following(hb):
-            self.state = "flying"
-            log.info("agent %d: vehicle %d follows setpoints (%s)", self.i, self.sysid,
-                     self.adapter.name)
-            if self.lockstep:
-                self.started_wall = now
-            return [self._tx(0, now)]  # real time: the clock starts with the plant's
+            if self.takeoff_to is not None:  # ArduCopter: NAV_TAKEOFF in GUIDED
+                self.state = "taking_off"
+                return self._retry(now)
+            return self._start_flying(now)
+        if self.state == "taking_off" and self.height >= TAKEOFF_DONE * self.takeoff_to:
+            log.info("agent %d: vehicle %d took off to %.1f m", self.i, self.sysid, self.height)
+            self.takeoff_to = None
+            if self.adapter.takeoff_in_follow_mode:
+                return self._start_flying(now)
+            self.state = "prestreaming"
+            self.prestream_until = now + self.adapter.prestream
         return []
+
+    def _start_flying(self, now: float):
+        self.state = "flying"
+        log.info("agent %d: vehicle %d follows setpoints (%s)", self.i, self.sysid,
+                 self.adapter.name)
+        if self.lockstep:
+            self.started_wall = now
+        return [self._tx(0, now)]  # real time: the clock starts when r_0 is back
 
     def _locate_origin(self, message, now: float):
         """The vehicle's local NED origin on the site, from a GLOBAL_POSITION_INT and the
@@ -330,8 +371,13 @@ class Agent:
             "position": [round(float(v), 3) for v in telem.p[0]],
             "local_origin": [round(float(v), 3) for v in self.origin[0]],
             "home": [int(self.home.latitude), int(self.home.longitude), int(self.home.altitude)],
+            "height": round(self.height, 2),
             "would": [
                 "arm (MAV_CMD_COMPONENT_ARM_DISARM), repeated until HEARTBEAT says armed",
+                *([f"take off to {self.takeoff_to:g} m (MAV_CMD_NAV_TAKEOFF"
+                   f"{', in GUIDED' if self.adapter.takeoff_in_follow_mode else ''}), "
+                   f"done at {TAKEOFF_DONE * self.takeoff_to:g} m"]
+                  if self.takeoff_to is not None else []),
                 *([f"stream hold setpoints for {self.adapter.prestream:g} s"]
                   if self.adapter.prestream else []),
                 (f"DO_SET_MODE {mode[0]:g}, {mode[1]:g}, {mode[2]:g} (follow mode "
@@ -342,13 +388,6 @@ class Agent:
             "safety": None if self.sc.safety is None else {
                 k: v for k, v in vars(self.sc.safety).items() if v is not None},
         }
-
-    def _lock_clock(self, now: float, sim: float) -> None:
-        """Run the periods on the plant's clock: every agent of a swarm then ticks at the
-        same instants. The earliest estimate is the one with the least transport delay."""
-        epoch = now - sim / self.time_scale
-        if self.started_wall is None or epoch < self.started_wall:
-            self.started_wall = epoch
 
     def _configure(self):
         out = [self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
@@ -376,6 +415,14 @@ class Agent:
             return self._configure()
         if self.state == "arming":
             return [self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)]
+        if self.state == "taking_off":
+            if self.takeoff_acked:
+                return []  # climbing: no setpoint (one would end ArduCopter's take-off)
+            target = self.takeoff_to
+            if self.adapter.takeoff_amsl:  # PX4: above mean sea level
+                target += self.home.altitude / 1e3
+            return [self._command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0,
+                                  target)]
         if self.state == "prestreaming":
             out = [self._setpoint(np.zeros((1, 2)), 0)]
             if now >= self.prestream_until:
@@ -384,6 +431,8 @@ class Agent:
         if self.state == "moding":
             return [self._setpoint(np.zeros((1, 2)), 0),
                     self._command(mavlink.MAV_CMD_DO_SET_MODE, *self.adapter.set_mode())]
+        if self.state == "flying" and not self.lockstep and self.started_wall is None:
+            return [("medium", self.last_tx, None)]  # the first sample, until r_0 is back
         if self.state == "flying" and self.lockstep:
             out = []
             if self.last_tx is not None and self.tick not in self.signal:
@@ -418,8 +467,20 @@ class Agent:
             a = site.to_en(accel[0])
             message = mavlink.MAVLink_set_position_target_local_ned_message(
                 t_ms, self.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, ACCEL_ONLY, 0.0, 0.0, 0.0,
-                0.0, 0.0, 0.0, float(a[1]), float(a[0]), 0.0, 0.0, 0.0)
+                0.0, 0.0, 0.0, float(a[1]), float(a[0]), self._hold_altitude(), 0.0, 0.0)
         return ("vehicle", self.vehicle_link.encode(message), None)
+
+    def _hold_altitude(self) -> float:
+        """The vertical (down) acceleration that holds a hovering vehicle at the site's
+        altitude: zero there, at rest; clipped to the horizontal limit."""
+        hb = self.heartbeat
+        if hb is None or hb.type not in HOVERING_TYPES or self.state != "flying":
+            return 0.0
+        up = ALT_KP * (float(self.site.altitude) - self.height) - ALT_KD * self.climb_rate
+        safety = self.sc.safety
+        limit = safety.max_accel if safety is not None and safety.max_accel is not None \
+            else 1.0
+        return float(-np.clip(up, -limit, limit)) + 0.0  # + 0.0: never -0.0 on the wire
 
     # ------------------------------------------------------------------ chaos link
 
@@ -438,6 +499,11 @@ class Agent:
             bearings[self.i] = np.array(message.data[1 + count:1 + 2 * count], dtype=float)
             relay = ex.Relay(sigma, bearings)
         self.last_r_wall = now
+        if not self.lockstep and self.started_wall is None and self.state == "flying":
+            # real time: the swarm's clock starts when r_0 is back. The medium relays
+            # period 0 once every agent's first sample is in, so every agent starts at
+            # the same moment, whatever its vehicle's clock says
+            self.started_wall = now - tick * self.period / self.time_scale
         if tick in self.sent_at:
             self.latency.append(now - self.sent_at.pop(tick))
         self.signal[tick] = (float(message.data[0]), relay)

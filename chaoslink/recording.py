@@ -162,18 +162,22 @@ def static_world(rec: rr.RecordingStream, sc: Any) -> None:
 
 
 def plant_columns(rec: rr.RecordingStream, t: np.ndarray, p: np.ndarray,
-                  leader: np.ndarray | None) -> None:
-    """Where the vehicles are (T, N, 2) and the virtual leader (T, 2): the plant's share."""
+                  leader: np.ndarray | None, indices: list[int] | None = None, *,
+                  points: str = "world/vehicles") -> None:
+    """Where the vehicles are (T, N, 2) and the virtual leader (T, 2): the plant's share.
+    ``indices``: the vehicle index of each column of ``p`` (a plant hosting part of a
+    swarm; the medium for the vehicles no plant of the run simulates)."""
     count = p.shape[1]
-    rec.send_columns("world/vehicles", indexes=[_times(t)],
+    indices = list(range(count)) if indices is None else indices
+    rec.send_columns(points, indexes=[_times(t)],
                      columns=rr.Points2D.columns(positions=p.reshape(-1, 2))
                      .partition([count] * len(t)))
     if leader is not None:
         rec.send_columns("world/leader", indexes=[_times(t)],
                          columns=rr.Points2D.columns(positions=leader))
-    for i in range(count):
-        _scalars(rec, f"vehicles/{i}/position/y", t, p[:, i, 0])
-        _scalars(rec, f"vehicles/{i}/position/z", t, p[:, i, 1])
+    for column, i in enumerate(indices):
+        _scalars(rec, f"vehicles/{i}/position/y", t, p[:, column, 0])
+        _scalars(rec, f"vehicles/{i}/position/z", t, p[:, column, 1])
 
 
 def channel_columns(rec: rr.RecordingStream, t: np.ndarray, p: np.ndarray,
@@ -322,10 +326,15 @@ class Part:
 
 
 class PlantPart(Part):
-    """add(t, p (N, 2), leader (2,) or None)."""
+    """add(t, p (N, 2), leader (2,) or None); ``indices``: the vehicles of p's rows."""
+
+    def __init__(self, path, recording_id, *, indices: list[int] | None = None, **kw) -> None:
+        super().__init__(path, recording_id, **kw)
+        self.indices = indices
 
     def emit(self, t, p, leader):
-        plant_columns(self.rec, t, np.array(p), None if leader[0] is None else np.array(leader))
+        plant_columns(self.rec, t, np.array(p), None if leader[0] is None else np.array(leader),
+                      self.indices)
 
 
 class ChannelPart(Part):
@@ -337,7 +346,15 @@ class ChannelPart(Part):
     layout (``adjacency/<i>-<j>/true``, ``world/links``, ``channel/<i>/<stat>``...).
     """
 
+    def __init__(self, path, recording_id, *, external: list[int] | None = None, **kw) -> None:
+        super().__init__(path, recording_id, **kw)
+        self.external = external or []  # vehicles no plant of the run records: real ones
+
     def emit(self, t, p, gains, stats):
+        if self.external:  # where they were, as their own telemetry said
+            p = np.asarray(p, dtype=np.float64)
+            plant_columns(self.rec, t, p[:, self.external], None, self.external,
+                          points="world/vehicles/external")
         gains = np.asarray(gains, dtype=np.float64)
         _wide(self.rec, RAW_GAINS, t, gains.reshape(len(t), -1))
         for key in stats[0][0]:  # stats: per row, one dict per agent link

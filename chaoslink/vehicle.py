@@ -42,6 +42,9 @@ class Adapter:
     hold_mode: int            # custom_mode the failsafe switches to
     prestream: float = 0.0    # seconds of setpoints required before follow_mode
     setpoint_timeout: float = 3.0  # seconds without a setpoint before the vehicle holds
+    takeoff_in_follow_mode: bool = True  # ArduCopter: NAV_TAKEOFF in GUIDED; PX4: before
+    takeoff_amsl: bool = False  # NAV_TAKEOFF param7: PX4 above mean sea level, ArduPilot
+    #                             above home
 
     @property
     def px4(self) -> bool:
@@ -67,7 +70,8 @@ class Adapter:
 
 
 PX4 = Adapter("px4", mavlink.MAV_AUTOPILOT_PX4, follow_mode=px4_mode(6),
-              hold_mode=px4_mode(4, 3), prestream=1.0, setpoint_timeout=0.5)
+              hold_mode=px4_mode(4, 3), prestream=1.0, setpoint_timeout=0.5,
+              takeoff_in_follow_mode=False, takeoff_amsl=True)
 # ArduPilot numbers its modes per vehicle: GUIDED is 4 on Copter, 15 on Rover and Plane;
 # the hold is LOITER (Copter 5, Plane 12) or HOLD (Rover 4)
 ARDUPILOT = Adapter("ardupilot", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, follow_mode=4,
@@ -80,6 +84,11 @@ ADAPTERS = {a.name: a for a in (PX4, ARDUPILOT, ARDUPILOT_ROVER, ARDUPILOT_PLANE
 
 ROVER_TYPES = {mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_TYPE_SURFACE_BOAT}
 PLANE_TYPES = {mavlink.MAV_TYPE_FIXED_WING}
+# vehicles that hover, and so take off (MAV_CMD_NAV_TAKEOFF) before they follow setpoints
+HOVERING_TYPES = {mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_TYPE_HEXAROTOR,
+                  mavlink.MAV_TYPE_OCTOROTOR, mavlink.MAV_TYPE_TRICOPTER,
+                  mavlink.MAV_TYPE_COAXIAL, mavlink.MAV_TYPE_HELICOPTER,
+                  mavlink.MAV_TYPE_DECAROTOR, mavlink.MAV_TYPE_DODECAROTOR}
 # what a SITL vehicle reports as HEARTBEAT.type
 FRAMES = {"copter": mavlink.MAV_TYPE_QUADROTOR, "rover": mavlink.MAV_TYPE_GROUND_ROVER}
 

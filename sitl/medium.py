@@ -107,6 +107,7 @@ class Medium:
         self.held_r = np.zeros(self.count)
         self.held_h = np.zeros(self.count)
         self.stats = [LinkStats() for _ in range(self.count)]
+        self.strangers: list[set[int]] = [set() for _ in range(self.count)]  # other sysids
         self.next_hello = 0.0
         self.waiting_since: float | None = None
         self.finished = False
@@ -186,7 +187,7 @@ class Medium:
         key = (agent, tick)
         if key in self.h or (self.lockstep and tick < self.tick) or tick < self.tick - WINDOW:
             self.stats[agent].uplink_duplicates += 1  # a repeat, or older than we keep
-            if self.lockstep and tick < self.tick and tick in self.sent_for(agent):
+            if tick < self.tick and tick in self.sent_for(agent):
                 return [("agents", self.sent_for(agent)[tick], peer)]  # our reply was lost
             return []
         self.stats[agent].uplink_received += 1
@@ -204,6 +205,16 @@ class Medium:
         return self.replies.setdefault(agent, {})
 
     def _from_vehicle(self, index: int, message) -> None:
+        if message.get_srcSystem() != index + 1:  # another vehicle on a shared link
+            endpoint = self.vehicle_endpoints[index]
+            if message.get_type() == "HEARTBEAT" and message.get_srcComponent() == 1 and \
+                    message.get_srcSystem() not in self.strangers[index]:
+                self.strangers[index].add(message.get_srcSystem())
+                log.warning("vehicle link %d: an autopilot with system id %d (expected %d; "
+                            "every vehicle needs its own, 1..N): ignored", index,
+                            message.get_srcSystem(), index + 1)
+            endpoint.drops["other_sysid"] += 1
+            return
         if message.get_type() != "GLOBAL_POSITION_INT":
             return
         fix = (message.lat, message.lon, message.alt)
@@ -394,8 +405,8 @@ class Medium:
 
 def main(argv: list[str] | None = None) -> int:
     from chaoslink.recording import ChannelPart
-    from chaoslink.transport import UdpTransport, parse, serve_process
-    from sitl.plant import port_of
+    from chaoslink.transport import UdpTransport, open_transport, parse, serve_process
+    from sitl.plant import _indices, port_of
 
     parser = argparse.ArgumentParser(prog="chaoslink medium",
                                      description="chaoslink channel emulator")
@@ -414,6 +425,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jitter", type=float, default=0.0)
     parser.add_argument("--duplicate", type=float, default=0.0)
     parser.add_argument("--record")
+    parser.add_argument("--external", type=_indices, default=[], metavar="I,J,K-L",
+                        help="vehicles no plant of the run records (real ones): their "
+                             "positions, from their telemetry, go to --record")
     parser.add_argument("--recording-id", default="")
     parser.add_argument("--stats", help="write link statistics here (JSON) at the end")
     parser.add_argument("--progress", action="store_true",
@@ -422,13 +436,17 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="medium %(levelname)s %(message)s")
     scenario = load_scenario(args.scenario, json.loads(args.overrides))
     faults = Faults(args.loss, args.latency, args.jitter, args.duplicate, scenario.seed)
-    recorder = ChannelPart(args.record, args.recording_id) if args.record else None
+    recorder = ChannelPart(args.record, args.recording_id, external=args.external) \
+        if args.record else None
     medium = Medium(scenario, lockstep=not args.realtime, time_scale=args.time_scale,
                     faults=faults, recorder=recorder)
     vehicles = args.vehicle or [f"udpout:127.0.0.1:{port_of(args.base_port, i)}"
                                 for i in range(scenario.n_agents)]
     transports = {"agents": UdpTransport(parse(args.listen))}
-    transports.update({f"vehicle-{i}": UdpTransport(parse(v)) for i, v in enumerate(vehicles)})
+    if len(vehicles) != scenario.n_agents:
+        parser.error(f"{len(vehicles)} --vehicle for the scenario's {scenario.n_agents} "
+                     "vehicles (fix: one --vehicle per vehicle, in index order)")
+    transports.update({f"vehicle-{i}": open_transport(v) for i, v in enumerate(vehicles)})
     started = time.monotonic()
     shown = [-1, 0.0]
 

@@ -34,8 +34,23 @@ when every vehicle has received its command for that period: the setpoint whose
 before OFFBOARD, stamped 0, never count; an older stamp than the one held is dropped as
 stale). The channel emulator paces the agents, the agents pace the plant, so a run is
 deterministic. Before the clock starts, position telemetry streams at 4 Hz of wall
-time with time stamp 0, as an autopilot's does while it waits on the ground. With ``--realtime`` the physics follows the wall clock times
-``time_scale`` and holds the last setpoint (zero-order hold).
+time with time stamp 0, as an autopilot's does while it waits on the ground. With
+``--realtime`` the physics follows the wall clock times ``time_scale`` and holds the
+last setpoint (zero-order hold); ``uptime`` then adds that many seconds to every
+``time_boot_ms``, as an autopilot booted that long before the run reports them.
+
+**Take-off.** By default a SITL copter already hovers at the site's flight altitude.
+With ``on_ground`` copters start on the ground (EXTENDED_SYS_STATE ON_GROUND, height 0)
+and follow no setpoint until MAV_CMD_NAV_TAKEOFF has lifted them to their altitude, on
+the wall clock at the autopilot's climb rate: ArduPilot takes it in GUIDED only, param7
+metres above home (WPNAV_SPEED_UP 2.5 m/s); PX4 takes it armed in any mode, param7 metres
+above mean sea level, NaN for MIS_TAKEOFF_ALT (2.5 m), climbs in AUTO_TAKEOFF (1.5 m/s,
+MPC_TKO_SPEED) and then loiters.
+
+**Hosting part of a swarm.** ``hosted`` lists the vehicle indices this plant simulates
+(default: all); the others are someone else's (a second plant, or real vehicles of a
+hybrid swarm). Each hosted vehicle keeps its index: its system id, its port and its
+start are the scenario's vehicle ``index``'s.
 """
 
 from __future__ import annotations
@@ -65,6 +80,7 @@ from chaoslink.vehicle import (
     IGNORE_VELOCITY,
     Adapter,
     personality_adapter,
+    px4_mode,
 )
 from chaoslink.wire import SECTORS, ranges_to_cm, scan_offset, sector_of_ray, to_global
 
@@ -124,7 +140,8 @@ class Streams:
 class Vehicle:
     """The autopilot state of one vehicle (its physics lives in the plant's arrays)."""
 
-    index: int
+    index: int       # the swarm's vehicle index: system id index + 1, its port
+    row: int         # its row in the plant's arrays (hosting part of a swarm: not index)
     endpoint: Endpoint
     adapter: Adapter
     armed: bool = False
@@ -140,10 +157,13 @@ class Vehicle:
     next_wall: dict = field(default_factory=dict)
     holding: bool = False
     history: dict = field(default_factory=dict)  # (msg_id, time_boot_ms) → message sent
+    height: float = 0.0        # m above home (set by the plant: its flight altitude)
+    grounded: bool = False     # on the ground until a take-off (on_ground copters)
+    climb: tuple | None = None  # (wall start, from height, to height, m/s) of a take-off
 
     @property
     def following(self) -> bool:
-        return self.armed and self.mode == self.adapter.follow_mode
+        return self.armed and self.mode == self.adapter.follow_mode and not self.grounded
 
 
 class Plant:
@@ -152,15 +172,29 @@ class Plant:
     def __init__(self, scenario, *, personality: str = "px4", lockstep: bool = True,
                  time_scale: float = 1.0, clock_start: float = 0.0,
                  recorder=None, free_run: bool = False, frame: str = "copter",
-                 position_delay: float = 0.0, local_origin: str = "site") -> None:
+                 position_delay: float = 0.0, local_origin: str = "site",
+                 hosted: list[int] | None = None, uptime: float = 0.0,
+                 on_ground: bool = False) -> None:
         self.sc = scenario
         self.setup = prepare(scenario)
         self.site = ex.site_of(scenario)
         self.kind = self.setup.kind
         self.lockstep = lockstep
         self.time_scale = time_scale
+        self.hosted = list(range(scenario.n_agents)) if hosted is None else list(hosted)
+        if not self.hosted or len(set(self.hosted)) != len(self.hosted) or \
+                not all(0 <= i < scenario.n_agents for i in self.hosted):
+            raise ValueError(f"hosted vehicles {self.hosted}: distinct indices of the "
+                             f"scenario's {scenario.n_agents} vehicles")
+        if uptime and lockstep:
+            raise ValueError("uptime needs the real-time clock: lockstep time stamps are "
+                             "the simulation's periods")
+        if not (math.isfinite(uptime) and uptime >= 0):
+            raise ValueError(f"uptime {uptime!r}: seconds since boot, >= 0")
+        self.boot_ms = int(round(uptime * 1e3))
         init = self.setup.initial
-        self.p, self.v = init.p.copy(), init.v.copy()
+        rows = np.array(self.hosted)
+        self.p, self.v = init.p[rows].copy(), init.v[rows].copy()
         self.home = self.p.copy()
         if local_origin not in ("site", "boot"):
             raise ValueError(f"local_origin {local_origin!r}: 'site' or 'boot'")
@@ -192,11 +226,18 @@ class Plant:
         self.position_at = clock_start + position_delay
         self.arming_refused = 0
         self.notices: list[tuple[Vehicle, str]] = []  # STATUSTEXT owed to a command's sender
-        self.vehicles = [Vehicle(i, Endpoint(i + 1, 1), adapter)
-                         for i in range(scenario.n_agents)]
+        if on_ground and frame != "copter":
+            raise ValueError(f"on_ground: only a copter takes off (frame {frame!r} is on the "
+                             "ground already)")
+        self.vehicles = [Vehicle(i, row, Endpoint(i + 1, 1), adapter)
+                         for row, i in enumerate(self.hosted)]
+        self.by_index = {vehicle.index: vehicle for vehicle in self.vehicles}
+        self.on_ground = on_ground
         for vehicle in self.vehicles:  # on the ground: PX4 in HOLD, ArduPilot in STABILIZE
             # (Copter) or MANUAL (Rover), both mode 0
             vehicle.mode = adapter.hold_mode if personality == "px4" else 0
+            vehicle.grounded = on_ground
+            vehicle.height = 0.0 if on_ground else float(self.site.altitude)
         self.next_heartbeat = clock_start
         self.form = self._formation_array()
         if recorder is not None:
@@ -226,8 +267,8 @@ class Plant:
 
     def on_datagram(self, link: str, data: bytes, peer, now: float):
         index = int(link.split("-")[1])
-        vehicle = self.vehicles[index]
-        out = []
+        vehicle = self.by_index[index]
+        out = self._climbs(now)
         if self.started and not self.lockstep:  # what arrives now applies from now on
             out.extend(self._advance_realtime(now))
         for message in vehicle.endpoint.receive(data):
@@ -264,7 +305,7 @@ class Plant:
             self.recorder.idle()
 
     def on_timer(self, now: float):
-        out = []
+        out = self._climbs(now)
         if now >= self.next_heartbeat:
             self.next_heartbeat = now + 1.0
             for vehicle in self.vehicles:
@@ -332,12 +373,15 @@ class Plant:
                 vehicle.armed = cmd.param1 >= 0.5
                 if not vehicle.armed:
                     vehicle.setpoint = None
+        elif c == mavlink.MAV_CMD_NAV_TAKEOFF:
+            result = self._takeoff(vehicle, cmd, now)
         elif c == mavlink.MAV_CMD_NAV_LAND:
             if vehicle.adapter.name == "ardupilot-rover":
                 result = mavlink.MAV_RESULT_UNSUPPORTED  # a rover has no LAND: HOLD it
-            else:  # on the ground at once (the plant has no height): landed, disarmed
+            else:  # on the ground at once (the plant has no descent): landed, disarmed
                 vehicle.mode = LAND_MODE[vehicle.adapter.name]
                 vehicle.armed, vehicle.setpoint = False, None
+                vehicle.height, vehicle.grounded, vehicle.climb = 0.0, True, None
         elif c == mavlink.MAV_CMD_DO_SET_MODE:
             mode = vehicle.adapter.mode_from_command(cmd.param1, cmd.param2, cmd.param3)
             if mode is None:
@@ -346,6 +390,8 @@ class Plant:
                     not self._prestreamed(vehicle, now):
                 result = mavlink.MAV_RESULT_DENIED  # PX4: no offboard without a setpoint stream
             else:
+                if vehicle.climb is not None and vehicle.adapter.px4:  # PX4: a new mode
+                    vehicle.climb, vehicle.grounded = None, False  # ends AUTO_TAKEOFF there
                 if mode == vehicle.adapter.follow_mode and not vehicle.following:
                     vehicle.setpoint = vehicle.streamed  # PX4: the stream; ArduPilot: hold
                     vehicle.setpoint_sim = self.sim      # the timeout counts from here
@@ -376,6 +422,45 @@ class Plant:
             result = mavlink.MAV_RESULT_UNSUPPORTED
         return mavlink.MAVLink_command_ack_message(c, result, 0, 0, cmd.get_srcSystem(),
                                                    cmd.get_srcComponent())
+
+    def _takeoff(self, vehicle: Vehicle, cmd, now: float) -> int:
+        """MAV_CMD_NAV_TAKEOFF, as each autopilot takes it (module docstring)."""
+        adapter = vehicle.adapter
+        if self.frame != "copter":
+            return mavlink.MAV_RESULT_UNSUPPORTED
+        if not vehicle.armed or not vehicle.grounded or vehicle.climb is not None:
+            return mavlink.MAV_RESULT_FAILED  # not armed, or flying already
+        if adapter.px4:
+            target = 2.5 if not math.isfinite(cmd.param7) else \
+                cmd.param7 - self.site.origin[2]  # AMSL; home is at the site's altitude
+            rate = 1.5
+            vehicle.mode = px4_mode(4, 2)  # AUTO_TAKEOFF
+        else:
+            if vehicle.mode != adapter.follow_mode:
+                return mavlink.MAV_RESULT_FAILED  # ArduCopter takes off in GUIDED only
+            target, rate = cmd.param7, 2.5
+        if not (math.isfinite(target) and 0.5 <= target <= 500.0):
+            return mavlink.MAV_RESULT_DENIED
+        vehicle.climb = (now, vehicle.height, float(target), rate)
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def _climbs(self, now: float):
+        """Take-offs under way, on the wall clock; a vehicle at its altitude is airborne."""
+        out = []
+        for vehicle in self.vehicles:
+            if vehicle.climb is None:
+                continue
+            t0, h0, target, rate = vehicle.climb
+            vehicle.height = min(target, h0 + rate * (now - t0))
+            if vehicle.height >= target:
+                vehicle.climb, vehicle.grounded = None, False
+                if vehicle.adapter.px4:
+                    vehicle.mode = vehicle.adapter.hold_mode  # AUTO_TAKEOFF ends in LOITER
+                log.info("vehicle %d: took off to %.1f m", vehicle.index + 1, target)
+                out.append(self._send(vehicle, self._heartbeat(vehicle)))
+                if not self.started:
+                    out.extend(self._maybe_start(now))
+        return out
 
     @staticmethod
     def _data_stream(streams: Streams, request) -> None:
@@ -412,7 +497,7 @@ class Plant:
         position = None if mask & IGNORE_POSITION == IGNORE_POSITION else \
             site.from_en(np.array([sp.y, sp.x], dtype=float))
         if position is not None and self.local_origin is not None:
-            position = position + self.local_origin[vehicle.index]
+            position = position + self.local_origin[vehicle.row]
         velocity = None if mask & IGNORE_VELOCITY == IGNORE_VELOCITY else \
             site.from_en(np.array([sp.vy, sp.vx], dtype=float))
         accel = None if mask & IGNORE_ACCEL == IGNORE_ACCEL else \
@@ -475,13 +560,13 @@ class Plant:
         """Fly every vehicle ``steps`` of dt on its current setpoint (or hold)."""
         accel = np.zeros_like(self.p)
         for vehicle in self.vehicles:
-            i = vehicle.index
+            i = vehicle.row
             sp = vehicle.setpoint
             timed_out = self.sim - vehicle.setpoint_sim > vehicle.adapter.setpoint_timeout
             if sp is None or not vehicle.following or timed_out:
                 if timed_out and vehicle.following and not vehicle.holding:
                     vehicle.holding = True
-                    log.warning("vehicle %d: no setpoint for %.1f s: holding", i + 1,
+                    log.warning("vehicle %d: no setpoint for %.1f s: holding", vehicle.index + 1,
                                 vehicle.adapter.setpoint_timeout)
                     if vehicle.adapter.px4:
                         vehicle.mode = vehicle.adapter.hold_mode
@@ -508,7 +593,9 @@ class Plant:
             self.p[moving], self.v[moving] = p, v
 
     def _formation_array(self) -> np.ndarray:
-        return K._formation_array(self.sc) if self.kind == "formation" else np.zeros((1, 6))
+        if self.kind != "formation":
+            return np.zeros((1, 6))
+        return K._formation_array(self.sc)[np.array(self.hosted)]  # the hosted rows
 
     # ------------------------------------------------------------------ messages out
 
@@ -561,8 +648,8 @@ class Plant:
                                                  state, 3)
 
     def _message(self, vehicle: Vehicle, msg_id: int):
-        i = vehicle.index
-        t_ms = int(round(self.sim * 1e3))
+        i = vehicle.row
+        t_ms = int(round(self.sim * 1e3)) + self.boot_ms
         local = self._local(i, self.p[i])
         if self.site.identity:  # Python floats: cheap
             (east, north), (ve, vn) = local.tolist(), self.v[i].tolist()
@@ -571,13 +658,14 @@ class Plant:
                 self.site.to_en(self.v[i]).tolist()
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return mavlink.MAVLink_local_position_ned_message(
-                t_ms, north, east, -float(self.site.altitude), vn, ve, 0.0)
+                t_ms, north, east, -vehicle.height, vn, ve, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             lat, lon, alt = self._global()
             heading = int(round(math.degrees(math.atan2(ve, vn)) % 360 * 100)) \
                 if math.hypot(ve, vn) > 1e-3 else 65535
+            lift = int(round((vehicle.height - self.site.altitude) * 1e3))  # 0 at altitude
             return mavlink.MAVLink_global_position_int_message(
-                t_ms, lat[i], lon[i], alt[i], int(round(self.site.altitude * 1e3)),
+                t_ms, lat[i], lon[i], alt[i] + lift, int(round(vehicle.height * 1e3)),
                 _cm(vn), _cm(ve), 0, heading)
         if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             yaw = math.atan2(ve, vn) if math.hypot(ve, vn) > 1e-3 else 0.0
@@ -591,14 +679,19 @@ class Plant:
             return mavlink.MAVLink_sys_status_message(sensors, sensors, health, 100, 12600, -1,
                                                       100, 0, 0, 0, 0, 0, 0)
         if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            landed = mavlink.MAV_LANDED_STATE_IN_AIR if vehicle.armed else \
+            landed = mavlink.MAV_LANDED_STATE_TAKEOFF if vehicle.climb is not None else \
+                mavlink.MAV_LANDED_STATE_ON_GROUND if vehicle.grounded else \
+                mavlink.MAV_LANDED_STATE_IN_AIR if vehicle.armed else \
                 mavlink.MAV_LANDED_STATE_ON_GROUND
             return mavlink.MAVLink_extended_sys_state_message(0, landed)
         if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
             lat, lon, alt = to_global(self.home[i][None, :], self.site)
             east, north = self.site.to_en(self._local(i, self.home[i])).tolist()
+            # home is where it armed: on the ground, for a copter that took off
+            up = 0.0 if self.on_ground else float(self.site.altitude)
+            ground = int(round((up - self.site.altitude) * 1e3))
             return mavlink.MAVLink_home_position_message(
-                int(lat[0]), int(lon[0]), int(alt[0]), north, east, -float(self.site.altitude),
+                int(lat[0]), int(lon[0]), int(alt[0]) + ground, north, east, -up,
                 [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return self._heartbeat(vehicle)
@@ -641,6 +734,18 @@ class Plant:
             self.recorder.add(t, self.p.copy(), ex.leader_of(self.sc, t))
 
 
+def _indices(text: str) -> list[int]:
+    """``0,2,5-7`` → [0, 2, 5, 6, 7] (argparse type of ``--vehicles``)."""
+    out: list[int] = []
+    try:
+        for part in text.split(","):
+            first, _, last = part.strip().partition("-")
+            out.extend(range(int(first), int(last or first) + 1))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: vehicle indices like 0,2,5-7") from None
+    return out
+
+
 def _cm(value: float) -> int:
     return max(-32767, min(32767, round(value * 100)))
 
@@ -671,20 +776,34 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--free-run", action="store_true",
                         help="real time from launch, without waiting for every vehicle to "
                              "follow setpoints (a plant flown by a ground station or MAVSDK)")
+    parser.add_argument("--vehicles", type=_indices, metavar="I,J,K-L",
+                        help="host only these vehicles of the scenario (default: all); each "
+                             "keeps its index's port and system id")
+    parser.add_argument("--uptime", type=float, default=0.0, metavar="S",
+                        help="real time: time_boot_ms as if booted S s before the run")
+    parser.add_argument("--on-ground", action="store_true",
+                        help="copters start on the ground and need MAV_CMD_NAV_TAKEOFF")
     parser.add_argument("--record", help="write positions to this .rrd part")
     parser.add_argument("--recording-id", default="")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="plant %(levelname)s %(message)s")
     scenario = load_scenario(args.scenario, json.loads(args.overrides))
-    recorder = PlantPart(args.record, args.recording_id) if args.record else None
     realtime = args.realtime or args.free_run
-    plant = Plant(scenario, personality=args.personality, lockstep=not realtime,
-                  time_scale=args.time_scale, clock_start=time.monotonic(), recorder=recorder,
-                  free_run=args.free_run, frame=args.frame,
-                  position_delay=args.position_delay, local_origin=args.local_origin)
+    try:
+        plant = Plant(scenario, personality=args.personality, lockstep=not realtime,
+                      time_scale=args.time_scale, clock_start=time.monotonic(),
+                      free_run=args.free_run, frame=args.frame,
+                      position_delay=args.position_delay, local_origin=args.local_origin,
+                      hosted=args.vehicles, uptime=args.uptime, on_ground=args.on_ground)
+    except ValueError as exc:
+        parser.error(str(exc))
+    if args.record:
+        plant.recorder = PlantPart(args.record, args.recording_id, indices=plant.hosted)
+        plant.recorder.warm(0.0, plant.p.copy(), ex.leader_of(scenario, 0.0))
+    recorder = plant.recorder
     transports = {plant.link(i): UdpTransport(parse(f"udpin:{args.host}:"
                                                     f"{port_of(args.base_port, i)}"))
-                  for i in range(scenario.n_agents)}
+                  for i in plant.hosted}
     try:
         serve_process(plant, transports)
     finally:

@@ -9,6 +9,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from chaoslink import load
 from chaoslink.protocol import Endpoint
 from chaoslink.vehicle import ARDUPILOT_ROVER, ARMED, PX4, VELOCITY_ONLY, adapter_for
+from chaoslink.simulate import prepare
 from sitl.plant import Plant
 
 ACCEPTED, DENIED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED
@@ -282,3 +283,92 @@ def test_request_data_stream_starts_ardupilots_position_group(personality, strea
     for k in range(100):
         gcs.tick(t + 0.01 * k)
     assert gcs.count("GLOBAL_POSITION_INT") == before  # stopped
+
+
+def _height(gcs, now=0.0):
+    gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                now=now)
+    return -gcs.last("LOCAL_POSITION_NED").z
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_a_copter_on_the_ground_follows_nothing_until_it_has_taken_off(personality):
+    plant = _plant(personality, on_ground=True)
+    gcs = Gcs(plant)
+    takeoff = mavlink.MAV_CMD_NAV_TAKEOFF
+    gcs.tick(0.0)
+    assert _height(gcs) == 0.0
+    assert gcs.command(takeoff, 0, 0, 0, math.nan, 0, 0, 5.0, now=0.0) == \
+        mavlink.MAV_RESULT_FAILED  # not armed
+    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, now=0.0) == ACCEPTED
+    adapter = plant.vehicles[0].adapter
+    if personality == "ardupilot":  # GUIDED first: ArduCopter takes off in GUIDED only
+        assert gcs.command(takeoff, 0, 0, 0, math.nan, 0, 0, 5.0, now=0.0) == \
+            mavlink.MAV_RESULT_FAILED
+        assert gcs.command(mavlink.MAV_CMD_DO_SET_MODE, *adapter.set_mode(), now=0.0) == ACCEPTED
+        assert not plant.vehicles[0].following  # in GUIDED, but on the ground
+        param7 = 5.0  # above home
+    else:
+        param7 = 1500.0 + 5.0  # PX4: above mean sea level (the site's origin is at 1500 m)
+    assert gcs.command(takeoff, 0, 0, 0, math.nan, 0, 0, param7, now=0.0) == ACCEPTED
+    rate = 1.5 if personality == "px4" else 2.5
+    gcs.tick(1.0)
+    assert _height(gcs, 1.0) == pytest.approx(rate)
+    gcs.send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                  mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+                                                  0, 0, 0, 0, 0, 0), 1.0)
+    assert gcs.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_TAKEOFF
+    gcs.tick(5.0)
+    assert _height(gcs, 5.0) == pytest.approx(5.0)
+    gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                now=5.0)
+    fix = gcs.last("GLOBAL_POSITION_INT")
+    assert fix.relative_alt == 5000 and fix.alt == 1_505_000
+    if personality == "px4":  # AUTO_TAKEOFF ends in AUTO_LOITER; then OFFBOARD as ever
+        assert gcs.last("HEARTBEAT").custom_mode == adapter.hold_mode
+        _fly(gcs, 5.0, 6.5, north=0.0)
+        assert _offboard(gcs, 6.5) == ACCEPTED
+    assert plant.vehicles[0].following
+    assert gcs.command(takeoff, 0, 0, 0, math.nan, 0, 0, param7, now=7.0) == \
+        mavlink.MAV_RESULT_FAILED  # flying already
+
+
+def test_a_rover_takes_no_takeoff_and_on_ground_is_for_copters():
+    plant = _plant("ardupilot", frame="rover")
+    gcs = Gcs(plant)
+    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == ACCEPTED
+    assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == \
+        mavlink.MAV_RESULT_UNSUPPORTED
+    with pytest.raises(ValueError, match="only a copter"):
+        _plant("ardupilot", frame="rover", on_ground=True)
+
+
+def test_a_plant_hosting_part_of_a_swarm_keeps_each_vehicles_index():
+    scenario = load("five-robots")
+    plant = _plant("px4", hosted=[3, 4])
+    assert [v.index for v in plant.vehicles] == [3, 4] and plant.p.shape == (2, 2)
+    gcs = Gcs(plant, index=4)
+    gcs.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 0.0)
+    gcs.tick(0.0)
+    hb = [m for m in gcs.inbox if m.get_type() == "HEARTBEAT"]
+    assert hb and {m.get_srcSystem() for m in hb} == {5}
+    gcs.send(mavlink.MAVLink_command_long_message(5, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                  mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                                                  0, 0, 0, 0, 0, 0), 0.0)
+    local = gcs.last("LOCAL_POSITION_NED")
+    start = prepare(scenario).initial.p[4]  # vehicle 4's start, as the whole swarm's plant
+    assert (local.y, local.x) == pytest.approx(tuple(start), abs=1e-4)  # east y, north z
+    with pytest.raises(ValueError, match="distinct indices"):
+        _plant("px4", hosted=[1, 1])
+    with pytest.raises(ValueError, match="distinct indices"):
+        _plant("px4", hosted=[5])
+
+
+def test_uptime_shifts_time_boot_ms_in_real_time_only():
+    plant = _plant("px4", uptime=600.0)
+    gcs = Gcs(plant)
+    gcs.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 0.0)
+    gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+    assert gcs.last("LOCAL_POSITION_NED").time_boot_ms >= 600_000
+    with pytest.raises(ValueError, match="uptime needs the real-time clock"):
+        Plant(load("five-robots"), lockstep=True, uptime=600.0)

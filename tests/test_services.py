@@ -207,3 +207,73 @@ def test_vehicles_with_their_own_local_origins_are_placed_on_the_site():
     x = np.array([a.samples.x for a in agents]).transpose(1, 0, 2)
     assert np.max(np.abs(x - trace.x)) < 1e-3
     assert np.max(np.abs(plant.p - trace.p[-1])) < 0.05
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_copters_on_the_ground_take_off_where_their_autopilot_takes_it_then_fly(personality):
+    """SITL copters that start on the ground: each agent takes off to the site's altitude
+    (PX4 once armed, then OFFBOARD; ArduCopter in GUIDED, with no setpoint during the
+    climb) and only then flies; the run is still the in-process one bit for bit."""
+    from chaoslink.wire import Site
+
+    base = load_scenario("five-robots", {"duration": 3.0, "coupling": "sampled",
+                                         "exchange_period": 0.05, "record_interval": 0.5})
+    scenario = dataclasses.replace(base, site=Site(altitude=4.0))
+    codec, log = ardupilotmega.MAVLink(None), collections.defaultdict(list)
+    bus = Bus()
+
+    def watch(src, dst, data):
+        message = codec.decode(bytearray(data))
+        if src[0] == "agent0" and src[1] == "vehicle":
+            kind = message.get_type()
+            if kind == "COMMAND_LONG":
+                kind = {22: "takeoff", 176: "set_mode", 400: "arm"}.get(message.command, kind)
+            vehicle = bus.services["plant"].vehicles[0]
+            log[kind].append((bus.now, vehicle.mode, vehicle.height, message))
+            flying = kind == "SET_POSITION_TARGET_LOCAL_NED" and message.time_boot_ms > 0
+            log["sent"].append(("flying setpoint" if flying else kind, bus.now))
+        return True
+
+    _, plant, medium, agents = _swarm(scenario, personality, tap=watch, bus=bus,
+                                      on_ground=True)
+    assert medium.finished and all(a.done() for a in agents)
+    assert all(v.height == 4.0 and not v.grounded for v in plant.vehicles)
+    takeoffs = log["takeoff"]
+    assert takeoffs and takeoffs[0][3].param7 == (1504.0 if personality == "px4" else 4.0)
+    t_takeoff = takeoffs[0][0]
+    flying = [t for t, _, height, m in log["SET_POSITION_TARGET_LOCAL_NED"]
+              if m.time_boot_ms > 0]
+    climb = 4.0 * 0.95 / (1.5 if personality == "px4" else 2.5)  # s to 95 % of 4 m
+    assert flying and min(flying) > t_takeoff + climb
+    follow = agents[0].adapter.follow_mode
+    if personality == "ardupilot":  # in GUIDED, and nothing streamed while it climbs
+        assert takeoffs[0][1] == follow
+        order = [kind for kind, *_ in log["sent"]]  # what agent 0 sent, in order
+        first = order.index("takeoff")
+        climbing = order[first:order.index("flying setpoint")]
+        assert "SET_POSITION_TARGET_LOCAL_NED" not in climbing
+    else:  # armed, not yet OFFBOARD; OFFBOARD asked for only after the climb
+        assert takeoffs[0][1] != follow
+        assert min(t for t, *_ in log["set_mode"]) > t_takeoff
+    trace = simulate(scenario)
+    x = np.array([a.samples.x for a in agents]).transpose(1, 0, 2)
+    assert np.array_equal(x, trace.x)
+
+
+def test_a_hovering_vehicle_is_held_at_the_sites_altitude_by_the_vertical_setpoint():
+    from pymavlink.dialects.v20 import common as mavlink
+
+    scenario = load_scenario("five-robots", {"coupling": "sampled", "exchange_period": 0.05})
+    agent = Agent(scenario, 0)
+    agent.state = "flying"
+    agent.heartbeat = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, 12, 0, 0, 0, 3)
+    agent.height, agent.climb_rate = 10.0, 0.0  # at the site's altitude (10 m), at rest
+    assert agent._hold_altitude() == 0.0 and not np.signbit(agent._hold_altitude())
+    agent.height = 9.5
+    assert agent._hold_altitude() == pytest.approx(-0.5)  # NED: up is negative
+    agent.height, agent.climb_rate = 10.0, 0.5
+    assert agent._hold_altitude() == pytest.approx(0.7)  # rising: brake
+    agent.height = 5.0
+    assert agent._hold_altitude() == -1.0  # clipped to the acceleration limit
+    agent.heartbeat = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GROUND_ROVER, 12, 0, 0, 0, 3)
+    assert agent._hold_altitude() == 0.0  # a rover has no altitude to hold
