@@ -277,3 +277,19 @@ def test_a_hovering_vehicle_is_held_at_the_sites_altitude_by_the_vertical_setpoi
     assert agent._hold_altitude() == -1.0  # clipped to the acceleration limit
     agent.heartbeat = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GROUND_ROVER, 12, 0, 0, 0, 3)
     assert agent._hold_altitude() == 0.0  # a rover has no altitude to hold
+
+
+def test_real_time_runs_on_the_swarms_clock_not_on_a_vehicle_booted_long_ago():
+    """Autopilots stamp telemetry with time since their boot. Vehicles booted ten minutes
+    before the run must not make an agent think it is ten minutes late: every period
+    runs on time, on the clock the medium starts for everyone."""
+    scenario = load_scenario("static-five", {"duration": 4.0, "coupling": "sampled",
+                                             "exchange_period": 0.05, "record_interval": 0.5})
+    bus, plant, medium, agents = _swarm(scenario, "px4", lockstep=False, max_time=60.0,
+                                        step=0.01, uptime=600.0)
+    assert medium.finished and all(a.done() for a in agents)
+    assert [a.tick for a in agents] == [80] * 5
+    assert sum(a.overruns for a in agents) == 0 and sum(a.missed for a in agents) == 0
+    starts = [a.started_wall for a in agents]
+    assert max(starts) - min(starts) < 0.02  # one clock for the whole swarm
+    assert bus.now < 20.0  # the 4 s of simulation took about 4 s (of the bus's clock)
