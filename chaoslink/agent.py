@@ -32,7 +32,9 @@ it waits for those inputs and repeats its own last messages if they do not come;
 real time a timer drives it and the last inputs are held. The real-time clock starts
 when r for period 0 comes back: the medium relays period 0 once every agent's first
 sample is in, so all agents start together, on no vehicle's clock (an autopilot's
-time_boot_ms counts from its own boot, a different one per vehicle).
+time_boot_ms counts from its own boot, a different one per vehicle). Until then a
+vehicle that already follows gets hold setpoints every period (PX4 leaves OFFBOARD
+half a second without one).
 
 The period has two halves that need different inputs: the *motion* (the setpoint for
 [t_k, t_{k+1}]) needs the vehicle's telemetry, and r only where the command uses what
@@ -160,6 +162,7 @@ class Agent:
         self.last_setpoint: bytes | None = None
         self.last_tx: bytes | None = None
         self.next_retry = 0.0
+        self.next_keepalive = 0.0
         self.prestream_until: float | None = None
         self.started_wall: float | None = None
         self.sent_at: dict[int, float] = {}   # real time: tick → when our sample left
@@ -181,7 +184,13 @@ class Agent:
         if self.state == "flying" and not self.lockstep and self.started_wall is not None:
             due = self._wall_of(self.tick)
             return min(self.next_retry, due if self.tick in self.signal else due + self.grace)
+        if self._waiting_for_clock():
+            return min(self.next_retry, self.next_keepalive)
         return self.next_retry
+
+    def _waiting_for_clock(self) -> bool:
+        """Real time: following, but r_0 (the swarm's clock) not back yet."""
+        return self.state == "flying" and not self.lockstep and self.started_wall is None
 
     def done(self) -> bool:
         return self.state == "done"
@@ -210,6 +219,11 @@ class Agent:
 
     def on_timer(self, now: float):
         out = []
+        if self._waiting_for_clock() and now >= self.next_keepalive:
+            # hold setpoints every period until the clock starts: the vehicle follows
+            # already, and an autopilot leaves OFFBOARD without them (PX4 in 0.5 s)
+            self.next_keepalive = now + self.period / self.time_scale
+            out.append(self._setpoint(np.zeros((1, 2)), 0))
         if now >= self.next_retry:
             self.next_retry = now + RETRY
             out.extend(self._retry(now))

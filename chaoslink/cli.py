@@ -121,6 +121,9 @@ def _parser() -> argparse.ArgumentParser:
     swarm.add_argument("--position-delay", type=float, default=0.0, metavar="S",
                        help="SITL vehicles get a position estimate S s after boot; until "
                             "then they refuse to arm, as autopilots waiting for GPS do")
+    swarm.add_argument("--on-ground", action="store_true",
+                       help="SITL copters start on the ground: the agents take off first "
+                            "(MAV_CMD_NAV_TAKEOFF to the site's altitude)")
     swarm.add_argument("--base-port", type=int, default=14560,
                        help="vehicle i listens on BASE + 10 i (default 14560)")
     swarm.add_argument("--medium-port", type=int, help="the channel emulator's port "
@@ -222,7 +225,8 @@ def _swarm(args: argparse.Namespace) -> int:
                          medium_port=args.medium_port, loss=args.loss, latency=args.latency,
                          jitter=args.jitter, duplicate=args.duplicate,
                          keep_parts=args.keep_parts,
-                         agents_per_process=args.agents_per_process)
+                         agents_per_process=args.agents_per_process,
+                         on_ground=args.on_ground)
 
     def announce(plan) -> None:
         table = Table(title=f"{base.name}: {len(plan.vehicles)} vehicles, channel emulator on "
@@ -230,7 +234,7 @@ def _swarm(args: argparse.Namespace) -> int:
         for column in ("vehicle", "sysid", "port", "MAVProxy", "MAVSDK"):
             table.add_column(column, no_wrap=True)
         for row in plan.table():
-            table.add_row(str(row["vehicle"]), str(row["sysid"]), str(row["port"]),
+            table.add_row(str(row["vehicle"]), str(row["sysid"]), str(row["port"] or "external"),
                           row["mavproxy"], row["mavsdk"])
         Console(width=200).print(table)
         print(f"QGroundControl: Application Settings → Comm Links → UDP, add server "

@@ -126,6 +126,72 @@ class Identification:
                                 key="blocked_fraction", fix="e.g. 0.05")
 
 
+SITL = "sitl"
+
+
+@dataclass(frozen=True)
+class VehicleLink:
+    """How ``chaoslink swarm`` reaches one vehicle: ``"sitl"`` (its own plant simulates
+    it) or connection strings, the agent's and the channel emulator's (the same one, or
+    each its own way in, e.g. two outputs of a router)."""
+
+    agent: str = SITL
+    medium: str = SITL
+
+    @property
+    def sitl(self) -> bool:
+        return self.agent == SITL
+
+
+@dataclass(frozen=True)
+class Swarm:
+    """``[swarm]``: which vehicles are the swarm's own SITL plants and which are reached
+    by connection string (a hybrid swarm; ``chaoslink swarm`` needs ``--realtime``)."""
+
+    vehicles: tuple[VehicleLink, ...] = ()
+
+    @property
+    def external(self) -> list[int]:
+        return [i for i, link in enumerate(self.vehicles) if not link.sitl]
+
+
+def _connection(key: str, text: Any) -> str:
+    """A connection string's shape (the transport parses it fully; the core opens none)."""
+    if not isinstance(text, str) or not (text == SITL or text.startswith(("/dev/", "COM"))
+                                         or text.split(":", 1)[0] in ("udpin", "udpout", "tcp")):
+        raise ScenarioError(f"bad vehicle link {text!r}", key=key,
+                            fix='"sitl", udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT or '
+                                "/dev/ttyUSB0,BAUD")
+    return text
+
+
+def _swarm_from_table(value: Any) -> Swarm:
+    table = _table("swarm", value)
+    unknown = set(table) - {"vehicles"}
+    if unknown:
+        raise ScenarioError("unknown key", key=sorted(unknown)[0], fix="known keys here: vehicles")
+    entries = table.get("vehicles", [])
+    if not isinstance(entries, list):
+        raise ScenarioError("must be a list, one entry per vehicle", key="vehicles",
+                            fix='vehicles = ["sitl", "sitl", "udpout:192.168.1.12:14550"]')
+    links = []
+    for i, entry in enumerate(entries):
+        key = f"vehicles[{i}]"
+        if isinstance(entry, dict):
+            if set(entry) != {"agent", "medium"}:
+                raise ScenarioError("a table needs exactly agent and medium", key=key,
+                                    fix='{ agent = "udpout:...", medium = "udpout:..." }')
+            link = VehicleLink(_connection(key, entry["agent"]), _connection(key, entry["medium"]))
+            if link.sitl != (link.medium == SITL):
+                raise ScenarioError("sitl for one side only", key=key,
+                                    fix='"sitl" alone, or two connection strings')
+        else:
+            text = _connection(key, entry)
+            link = VehicleLink(text, text)
+        links.append(link)
+    return Swarm(tuple(links))
+
+
 @dataclass(frozen=True)
 class Scenario:
     """Everything a run needs; validated when built (also by ``dataclasses.replace``)."""
@@ -150,6 +216,7 @@ class Scenario:
     detector: Detector = field(default_factory=Detector)
     site: Site | None = None  # where the workspace is on Earth (wire.Site's defaults)
     safety: Safety | None = None  # what an agent may command a vehicle (safety.Safety)
+    swarm: Swarm | None = None  # how chaoslink swarm reaches each vehicle (hybrid swarms)
 
     def __post_init__(self) -> None:
         if self.version != SCHEMA_VERSION:
@@ -202,6 +269,11 @@ class Scenario:
                 raise ScenarioError(
                     f"needs {self.agents.count} finite states of dimension {self.oscillator.dim}",
                     key="agents.x0", fix="give one state per agent, or x0 = \"attractor\"")
+        if self.swarm is not None and self.swarm.vehicles and \
+                len(self.swarm.vehicles) != self.agents.count:
+            raise ScenarioError(f"{len(self.swarm.vehicles)} vehicle links for "
+                                f"{self.agents.count} agents", key="swarm.vehicles",
+                                fix='one entry per agent, "sitl" for the simulated ones')
         if self.workspace is not None:
             ws = np.asarray(self.workspace, dtype=float)
             if ws.shape != (4,) or not (ws[0] < ws[2] and ws[1] < ws[3]):
@@ -291,6 +363,7 @@ def _scenario_from_table(table: dict[str, Any]) -> Scenario:
         "detector": lambda value: _build(Detector, value),
         "site": lambda value: _build(Site, value),
         "safety": lambda value: _build(Safety, value),
+        "swarm": _swarm_from_table,
     }
     kwargs: dict[str, Any] = {}
     for key, builder in special.items():

@@ -60,6 +60,12 @@ class Slot:
     index: int
     sysid: int
     port: int
+    agent_link: str | None = None   # a vehicle the swarm does not simulate: how the agent
+    medium_link: str | None = None  # and the medium reach it (scenario [swarm] vehicles)
+
+    @property
+    def external(self) -> bool:
+        return self.agent_link is not None
 
 
 @dataclass(frozen=True)
@@ -73,21 +79,54 @@ class Plan:
         return [{"vehicle": s.index, "sysid": s.sysid, "port": s.port,
                  "qgroundcontrol": f"UDP link, server {self.host}:{s.port}",
                  "mavproxy": f"mavproxy.py --master=udpout:{self.host}:{s.port}",
-                 "mavsdk": f"udpout://{self.host}:{s.port}"} for s in self.vehicles]
+                 "mavsdk": f"udpout://{self.host}:{s.port}"} if not s.external else
+                {"vehicle": s.index, "sysid": s.sysid, "port": None,
+                 "qgroundcontrol": "(external)", "mavproxy": f"agent: {s.agent_link}",
+                 "mavsdk": f"medium: {s.medium_link}"} for s in self.vehicles]
+
+    @property
+    def sitl(self) -> list[int]:
+        return [s.index for s in self.vehicles if not s.external]
+
+    @property
+    def external(self) -> list[int]:
+        return [s.index for s in self.vehicles if s.external]
+
+    def agent_link(self, s: Slot) -> str:
+        return s.agent_link if s.external else f"udpout:{self.host}:{s.port}"
+
+    def medium_link(self, s: Slot) -> str:
+        return s.medium_link if s.external else f"udpout:{self.host}:{s.port}"
 
 
 def plan(count: int, *, host: str = HOST, base_port: int = BASE_PORT,
-         medium_port: int | None = None, sysids: list[int] | None = None) -> Plan:
-    """Where every vehicle and the medium listen (not yet checked: see :func:`check`)."""
+         medium_port: int | None = None, sysids: list[int] | None = None,
+         links: tuple | None = None) -> Plan:
+    """Where every vehicle and the medium listen (not yet checked: see :func:`check`).
+    ``links``: the scenario's ``[swarm] vehicles`` (external ones by connection string)."""
     ids = sysids if sysids is not None else [i + 1 for i in range(count)]
-    vehicles = tuple(Slot(i, ids[i], port_of(base_port, i)) for i in range(count))
+    links = links or ()
+    vehicles = tuple(Slot(i, ids[i], port_of(base_port, i),
+                          *((links[i].agent, links[i].medium)
+                            if i < len(links) and not links[i].sitl else ()))
+                     for i in range(count))
     if medium_port is None:  # the first slot above the vehicles (14610 for five)
         medium_port = port_of(base_port, count)
     return Plan(host, vehicles, medium_port)
 
 
 def check(p: Plan) -> None:
-    """Refuse duplicate system ids and port collisions before anything starts."""
+    """Refuse duplicate system ids, port collisions and bad connection strings before
+    anything starts."""
+    from chaoslink.transport import TransportError, parse
+
+    for s in p.vehicles:
+        if s.external:
+            for side, text in (("agent", s.agent_link), ("medium", s.medium_link)):
+                try:
+                    parse(text)
+                except TransportError as exc:
+                    raise SwarmError(f"vehicle {s.index} ({side}): {exc}") from None
     seen: dict[int, int] = {}
     for s in p.vehicles:
         if not 1 <= s.sysid <= 254 or s.sysid in RESERVED_SYSIDS:
@@ -99,8 +138,8 @@ def check(p: Plan) -> None:
                              "(fix: give every vehicle its own system id)")
         seen[s.sysid] = s.index
     owners: dict[int, str] = {}
-    for port, owner in [(s.port, f"vehicle {s.index}") for s in p.vehicles] + \
-            [(p.medium_port, "the channel emulator")]:
+    for port, owner in [(s.port, f"vehicle {s.index}") for s in p.vehicles if not s.external] \
+            + [(p.medium_port, "the channel emulator")]:
         if not 1024 <= port <= 65535:
             raise SwarmError(f"{owner}: port {port} is outside 1024-65535 "
                              "(fix: a lower --base-port or fewer vehicles)")
@@ -151,6 +190,7 @@ class Options:
     stall_timeout: float = 60.0
     keep_parts: bool = False
     agents_per_process: int = 1
+    on_ground: bool = False
 
 
 @dataclass
@@ -184,7 +224,12 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
 
     scenario = load_scenario(scenario_arg, overrides)
     the_plan = plan(scenario.n_agents, base_port=options.base_port,
-                    medium_port=options.medium_port)
+                    medium_port=options.medium_port,
+                    links=scenario.swarm.vehicles if scenario.swarm is not None else None)
+    if the_plan.external and not options.realtime:
+        raise SwarmError(f"vehicles {_span(the_plan.external)} are reached by connection "
+                         "string (a hybrid swarm): real vehicles fly on the wall clock "
+                         "(fix: --realtime)")
     check(the_plan)
     if announce is not None:
         announce(the_plan)
@@ -201,15 +246,22 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
     clock = (["--realtime", "--time-scale", str(options.time_scale)] if options.realtime else [])
     py = [sys.executable, "-u", "-m"]
     host = the_plan.host
+    hosted = ["--vehicles", ",".join(map(str, the_plan.sitl))] if the_plan.external else []
+    external = ["--external", ",".join(map(str, the_plan.external))] if the_plan.external \
+        else []
     children = [Child("plant", py + ["sitl.plant", *common, *clock, "--host", host,
                                      "--base-port", str(options.base_port),
                                      "--personality", options.personality,
                                      "--frame", options.frame,
                                      "--position-delay", str(options.position_delay),
-                                     "--record", str(parts / "plant.rrd")], logs / "plant.log"),
-                Child("medium", py + ["sitl.medium", *common, *clock,
+                                     *(["--on-ground"] if options.on_ground else []), *hosted,
+                                     "--record", str(parts / "plant.rrd")], logs / "plant.log")
+                ] if the_plan.sitl else []
+    vehicle_links = [arg for s in the_plan.vehicles for arg in ("--vehicle",
+                                                                 the_plan.medium_link(s))]
+    children += [Child("medium", py + ["sitl.medium", *common, *clock,
                                       "--listen", f"udpin:{host}:{the_plan.medium_port}",
-                                      "--base-port", str(options.base_port),
+                                      *vehicle_links, *external,
                                       "--loss", str(options.loss),
                                       "--latency", str(options.latency),
                                       "--jitter", str(options.jitter),
@@ -220,7 +272,7 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
     for group in agent_groups(the_plan, options.agents_per_process):
         first = group[0].index
         vehicles = [arg for s in group
-                    for arg in ("--id", str(s.index), "--vehicle", f"udpout:{host}:{s.port}")]
+                    for arg in ("--id", str(s.index), "--vehicle", the_plan.agent_link(s))]
         name = f"agent {first}" if len(group) == 1 else \
             f"agents {first}-{group[-1].index}"
         children.append(Child(name, py + [
@@ -235,6 +287,10 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
     wall = time.monotonic() - started
     return _collect(scenario, scenario_arg, overrides, out, recording_id, options, the_plan,
                     children, wall)
+
+
+def _span(indices: list[int]) -> str:
+    return ", ".join(map(str, indices))
 
 
 def agent_groups(the_plan: Plan, per_process: int) -> list[tuple[Slot, ...]]:
@@ -275,7 +331,7 @@ class _Supervisor:
                     stderr=open(child.log, "wb"),  # noqa: SIM115  the child owns it
                     start_new_session=True,  # no preexec_fn: this process may have threads
                     env={**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid())})
-            os.set_blocking(self.children[1].process.stdout.fileno(), False)
+            os.set_blocking(self._named("medium").process.stdout.fileno(), False)
             self._wait()
         except BaseException:
             self._stop_all()
@@ -284,11 +340,15 @@ class _Supervisor:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
 
+    def _named(self, name: str) -> Child | None:
+        return next((c for c in self.children if c.name == name), None)
+
     def _on_signal(self, signum, _frame) -> None:
         self.signalled = signum
 
     def _wait(self) -> None:
-        plant, medium, agents = self.children[0], self.children[1], self.children[2:]
+        plant, medium = self._named("plant"), self._named("medium")  # no plant: all external
+        agents = [c for c in self.children if c is not plant and c is not medium]
         while True:
             time.sleep(0.05)
             self._read_progress(medium)
@@ -296,7 +356,7 @@ class _Supervisor:
                 self._stop_all()
                 name = signal.Signals(self.signalled).name
                 raise SwarmInterrupted(f"stopped by {name}; every child was stopped "
-                                       f"(logs in {plant.log.parent})", self.signalled)
+                                       f"(logs in {medium.log.parent})", self.signalled)
             for child in self.children:
                 code = child.code
                 if code is None or child.finished:
@@ -309,7 +369,8 @@ class _Supervisor:
                                  f"{code} before the run ended; stopped the others. Its log: "
                                  f"{child.log}\n{_tail(child.log)}")
             if medium.finished and all(a.finished for a in agents):
-                self._stop(plant)
+                if plant is not None:
+                    self._stop(plant)
                 return
             if time.monotonic() - self.last_change > self.stall_timeout:
                 self._stop_all()
@@ -412,8 +473,9 @@ def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_
         "personality": options.personality, "wall_time": round(wall, 3),
         "periods": channel.get("ticks"), "faults": channel.get("faults"),
         "links": channel.get("links"), "drops": channel.get("drops"),
-        "vehicles": [{"index": s.index, "sysid": s.sysid, "port": s.port}
-                     for s in the_plan.vehicles],
+        "vehicles": [{"index": s.index, "sysid": s.sysid, "port": s.port} if not s.external
+                     else {"index": s.index, "sysid": s.sysid, "agent_link": s.agent_link,
+                           "medium_link": s.medium_link} for s in the_plan.vehicles],
         "medium_port": the_plan.medium_port,
         "agent_processes": len(agent_groups(the_plan, options.agents_per_process)),
         "tlogs": sorted(p.name for p in out.glob("*.tlog")),

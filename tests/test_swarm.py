@@ -155,6 +155,40 @@ def test_plan_refuses_duplicate_sysids_and_taken_ports():
     assert row["sysid"] == 3 and row["mavproxy"] == "mavproxy.py --master=udpout:127.0.0.1:14580"
 
 
+def test_a_hybrid_plan_binds_no_external_port_and_refuses_bad_links_and_lockstep(tmp_path):
+    from chaoslink.scenario import ScenarioError, VehicleLink
+
+    links = (VehicleLink(), VehicleLink("udpout:10.0.0.7:14550", "udpout:10.0.0.7:14551"))
+    the_plan = sw.plan(2, base_port=31000, links=links)
+    assert the_plan.sitl == [0] and the_plan.external == [1]
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 31010))  # vehicle 1's SITL port: not used, it is external
+    try:
+        sw.check(the_plan)
+    finally:
+        taken.close()
+    assert the_plan.agent_link(the_plan.vehicles[1]) == "udpout:10.0.0.7:14550"
+    assert the_plan.medium_link(the_plan.vehicles[1]) == "udpout:10.0.0.7:14551"
+    assert the_plan.agent_link(the_plan.vehicles[0]) == "udpout:127.0.0.1:31000"
+    bad = (VehicleLink(), VehicleLink("udpout:10.0.0.7", "udpout:10.0.0.7"))
+    with pytest.raises(sw.SwarmError, match=r"vehicle 1 \(agent\): bad connection string"):
+        sw.check(sw.plan(2, base_port=31000, links=bad))
+    scenario = _hybrid_scenario(tmp_path / "hybrid.toml", 32000, 10.0)
+    with pytest.raises(sw.SwarmError, match="fix: --realtime"):
+        sw.run(str(scenario), {}, tmp_path / "run", sw.Options(base_port=31000))
+    text = scenario.read_text().replace('"sitl", "sitl", "sitl",', '"sitl", "sitl",')
+    with pytest.raises(ScenarioError, match="4 vehicle links for 5 agents"):
+        load(str(_write(tmp_path / "short.toml", text)))
+    with pytest.raises(ScenarioError, match="bad vehicle link 'radio'"):
+        load(str(_write(tmp_path / "radio.toml", text.replace('"sitl", "sitl",',
+                                                              '"sitl", "sitl", "radio",'))))
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
 def test_the_cli_refuses_a_taken_port_before_starting_anything(tmp_path):
     taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     taken.bind(("127.0.0.1", 0))
@@ -283,3 +317,65 @@ def test_children_do_not_outlive_a_killed_launcher(tmp_path):
     while any(_alive(k) for k in kids) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not any(_alive(k) for k in kids)
+
+
+def _hybrid_scenario(path: Path, external_base: int, duration: float) -> Path:
+    """five-robots with the wall brought near the start (the formation splits at t ~ 90
+    instead of ~ 220), vehicles 3 and 4 reached by connection string."""
+    text = (Path(sw.__file__).parents[1] / "chaoslink" / "scenarios" / "five-robots.toml"
+            ).read_text(encoding="utf-8")
+    wall = ("vertices = [[174.293, 175.707], [175.707, 174.293], [455.707, 454.293], "
+            "[454.293, 455.707]]")
+    assert wall in text
+    text = text.replace(wall, "vertices = [[79.293, 80.707], [80.707, 79.293], "
+                              "[160.707, 159.293], [159.293, 160.707]]")
+    text = text.replace('name = "five-robots"', 'name = "hybrid-five"')
+    text = text.replace("duration = 800.0", f"duration = {duration}")
+    links = ", ".join(['"sitl"'] * 3 + [f'"udpout:127.0.0.1:{external_base + 10 * i}"'
+                                        for i in (3, 4)])
+    path.write_text(text + f"\n[swarm]\nvehicles = [{links}]\n", encoding="utf-8")
+    return path
+
+
+def test_a_hybrid_swarm_flies_sitl_and_external_vehicles_on_one_channel(tmp_path):
+    """Vehicles 0-2 are the swarm's own SITL plant; 3 and 4 are "external": a plant
+    process started separately on other ports (booted five minutes earlier, so its
+    clock is not the swarm's), reached only by connection string, in real time. The run
+    synchronizes and reports the split like the in-process run, in one recording."""
+    base, external = next(PORTS), next(PORTS)
+    scenario = _hybrid_scenario(tmp_path / "hybrid-five.toml", external, 130.0)
+    overrides = {"coupling": "sampled", "exchange_period": 0.05}
+    with open(tmp_path / "external.log", "wb") as log:
+        plant = subprocess.Popen([*CLI, "plant", "--scenario", str(scenario), "--overrides",
+                                  json.dumps(overrides), "--realtime", "--time-scale", "4",
+                                  "--base-port", str(external), "--vehicles", "3,4",
+                                  "--uptime", "300"], stdout=subprocess.DEVNULL, stderr=log)
+    try:
+        out = tmp_path / "run"
+        result = subprocess.run([*CLI, "swarm", str(scenario), "--realtime", "--time-scale", "4",
+                                 "--exchange-period", "0.05", "--out", str(out), "--no-progress",
+                                 "--base-port", str(base)], capture_output=True, text=True,
+                                timeout=600, check=False)
+    finally:
+        plant.terminate()
+        plant.wait(10)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "external" in result.stderr + result.stdout  # the table says which are not ours
+    s = json.loads((out / "summary.json").read_text())
+    vehicles = s["swarm"]["vehicles"]
+    assert [v.get("agent_link") for v in vehicles] == \
+        [None] * 3 + [f"udpout:127.0.0.1:{external + 10 * i}" for i in (3, 4)]
+    assert s["sync_time"] is not None and s["sync_time"] < 80.0
+    assert s["sigma_rel_error_median"] < 0.05
+    samples = read(out / "hybrid-five.rrd").samples
+    assert samples.p.shape[1] == 5 and np.all(np.isfinite(samples.p))
+    moved = np.hypot(*(samples.p[-1] - samples.p[0]).T)
+    assert np.all(moved > 50.0)  # all five followed the leader, external ones too
+    truth = build_summary(simulate(load_scenario(str(scenario), {**overrides,
+                                                                  "duration": 130.0})))
+    expected = [(e["agent"], e["kind"], e["t"]) for e in truth["events"]]
+    got = [(e["agent"], e["kind"], e["t"]) for e in s["events"]]
+    found = [e for e in expected if any(g[:2] == e[:2] and abs(g[2] - e[2]) < 10.0
+                                        for g in got)]
+    assert len(expected) >= 4 and len(found) >= len(expected) - 1, (expected, got)
+    assert s["event_precision"] >= 0.8
