@@ -36,6 +36,11 @@ time_boot_ms counts from its own boot, a different one per vehicle). Until then 
 vehicle that already follows gets hold setpoints every period (PX4 leaves OFFBOARD
 half a second without one).
 
+A vehicle that leaves GUIDED/OFFBOARD while flying, not by the agent's hand (a pilot, a
+failsafe), is never taken back: counted as a mode loss and logged. ``--dry-run`` is a
+preflight: the vehicle checks above, then five CL_PROBE echoes through the medium, then
+a report (``probing`` → ``done``), each check with a time limit.
+
 The period has two halves that need different inputs: the *motion* (the setpoint for
 [t_k, t_{k+1}]) needs the vehicle's telemetry, and r only where the command uses what
 the medium relays (the formation law); the *chaos* (integrate, record, transmit) needs
@@ -65,7 +70,7 @@ from . import kernel as K
 from .errors import SimulationError
 from .estimator import sigma as sigma_of
 from .motion import ray_directions, repulsion
-from .protocol import RX, Endpoint, chaos_tx, finite_values, is_chaos
+from .protocol import PROBE, RX, Endpoint, chaos_tx, finite_values, is_chaos, probe, probe_intact
 from .runs import load_scenario
 from .safety import Guard, Safety
 from .simulate import prepare
@@ -87,7 +92,9 @@ LEAD = 1  # lockstep: periods the motion may run ahead of the chaos (module docs
 COMPANION = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 
 STATES = ("waiting", "configuring", "arming", "taking_off", "prestreaming", "moding", "flying",
-          "done")
+          "probing", "done")
+PROBES = 5            # preflight: message-survival probes through the medium
+PROBE_WAIT = 2.0      # s after the last probe for the echoes
 TAKEOFF_BELOW = 0.5   # of the flight altitude: a hovering vehicle this low is on the ground
 TAKEOFF_DONE = 0.95   # of the flight altitude: the climb is over
 ALT_KP, ALT_KD = 1.0, 1.4  # altitude hold: 1/s², 1/s (damping ratio 0.7)
@@ -109,7 +116,7 @@ class Agent:
 
     def __init__(self, scenario, index: int, *, lockstep: bool = True, time_scale: float = 1.0,
                  adapter: Adapter | None = None, tlog=None, part=None,
-                 dry_run: bool = False) -> None:
+                 dry_run: bool = False, preflight_timeout: float = 30.0) -> None:
         self.sc, self.i = scenario, index
         self.setup = prepare(scenario)
         init = self.setup.initial
@@ -132,6 +139,8 @@ class Agent:
         self.last_r_wall: float | None = None
         self.held = False     # in hold for a lost chaos link; back when r is back
         self.holds = 0
+        self.released = False  # out of the follow mode, not by us (pilot, failsafe)
+        self.mode_losses = 0
         self.next_resume = 0.0
         self.guard = Guard(scenario.safety, scale=self.site.scale,
                            fallback_accel=motion_accel) \
@@ -150,6 +159,12 @@ class Agent:
         self.takeoff_to: float | None = None  # a take-off pending or climbing, to this height
         self.takeoff_acked = False
         self.dry_run = dry_run  # stop before arming, with what would happen in self.report
+        self.preflight_timeout = preflight_timeout  # s: a check not passed by then fails
+        self.preflight_deadline: float | None = None
+        self.probes_sent: dict[int, float] = {}      # nonce → when
+        self.probes_back: dict[int, tuple[float, bool]] = {}  # nonce → (round trip, intact)
+        self.identities: set[tuple[int, int]] = set()  # (autopilot, type) seen on our sysid
+        self.others: set[int] = set()  # other autopilots' sysids heard on the vehicle link
         self.farewell_sent = False
         self.report: dict | None = None
         self.tick = 0         # the chaos half: the period whose r is awaited
@@ -219,6 +234,8 @@ class Agent:
 
     def on_timer(self, now: float):
         out = []
+        if self.dry_run and self.state in ("waiting", "configuring"):
+            out.extend(self._preflight(now))  # the timeout of the vehicle checks
         if self._waiting_for_clock() and now >= self.next_keepalive:
             # hold setpoints every period until the clock starts: the vehicle follows
             # already, and an autopilot leaves OFFBOARD without them (PX4 in 0.5 s)
@@ -236,8 +253,12 @@ class Agent:
     def _from_vehicle(self, message, now: float):
         kind = message.get_type()
         if message.get_srcSystem() != self.sysid:
+            if kind == "HEARTBEAT" and message.get_srcComponent() == 1 and \
+                    message.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
+                self.others.add(message.get_srcSystem())
             return []
         if kind == "HEARTBEAT" and message.get_srcComponent() == 1:
+            self.identities.add((int(message.autopilot), int(message.type)))
             self.heartbeat = message
             if not self.forced_adapter:
                 self.adapter = adapter_for(message)
@@ -301,9 +322,9 @@ class Agent:
             altitude = float(self.site.altitude)
             if hb.type in HOVERING_TYPES and self.height < TAKEOFF_BELOW * altitude:
                 self.takeoff_to = altitude  # on the ground: take off first
-            if self.dry_run:
-                self.state, self.report = "done", self._dry_run_report()
-                return []
+            if self.dry_run:  # the vehicle checks passed: now the chaos link's
+                self.state = "probing"
+                return self._preflight(now)
         if self.state == "arming" and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
             if self.takeoff_to is not None and not self.adapter.takeoff_in_follow_mode:
                 self.state = "taking_off"  # PX4: NAV_TAKEOFF once armed, then OFFBOARD
@@ -315,6 +336,19 @@ class Agent:
                 self.state = "taking_off"
                 return self._retry(now)
             return self._start_flying(now)
+        if self.state == "flying" and not self.released and not self.adapter.following(hb) \
+                and (not self.held or hb.custom_mode != self.adapter.hold_mode):
+            # out of GUIDED/OFFBOARD, not by us: a pilot or a failsafe (PX4's offboard
+            # loss) has the vehicle. Never taken back: the setpoints go on (ignored by
+            # the autopilot, and a stream PX4 needs if the pilot gives OFFBOARD back)
+            self.released, self.held = True, False
+            self.mode_losses += 1
+            log.warning("agent %d: vehicle %d left %s (custom_mode %d): its pilot or failsafe "
+                        "has it; not taking it back", self.i, self.sysid, self.adapter.name,
+                        hb.custom_mode)
+        elif self.state == "flying" and self.released and self.adapter.following(hb):
+            self.released = False  # given back
+            log.info("agent %d: vehicle %d follows again", self.i, self.sysid)
         if self.state == "taking_off" and self.height >= TAKEOFF_DONE * self.takeoff_to:
             log.info("agent %d: vehicle %d took off to %.1f m", self.i, self.sysid, self.height)
             self.takeoff_to = None
@@ -372,13 +406,49 @@ class Agent:
             return [self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)]
         return []
 
+    def _preflight(self, now: float):
+        """``--dry-run``: probes through the medium, then the report; a check that has not
+        passed by the preflight timeout fails, and the report says which."""
+        if self.preflight_deadline is None:
+            self.preflight_deadline = now + self.preflight_timeout
+        if self.state == "probing":
+            if len(self.probes_sent) < PROBES:
+                nonce = 1 + len(self.probes_sent)
+                self.probes_sent[nonce] = now
+                return [("medium", self.medium_link.encode(probe(self.i, nonce)), None)]
+            last = max(self.probes_sent.values())
+            if len(self.probes_back) < PROBES and now < last + PROBE_WAIT:
+                return []
+        elif now < self.preflight_deadline:
+            return []
+        self.state, self.report = "done", self._dry_run_report()
+        return []
+
     def _dry_run_report(self) -> dict:
         """What this agent found, and what it would do next (``--dry-run``)."""
+        back = list(self.probes_back.values())
+        checks = {
+            "reachable": self.heartbeat is not None,
+            "unique_sysid": len(self.identities) == 1,
+            "position_estimate": self.home is not None and bool(self.telemetry)
+            and self.origin is not None,
+            "chaos_link": len(back) == PROBES and all(intact for _, intact in back)}
+        chaos = {"probes": len(self.probes_sent), "returned": len(back),
+                 "intact": sum(intact for _, intact in back),
+                 "round_trip_ms_median": round(float(np.median([rtt for rtt, _ in back])) * 1e3,
+                                               3) if back else None}
+        head = {"vehicle": self.sysid, "ok": all(checks.values()), "checks": checks,
+                "chaos_link": chaos, "other_autopilots": sorted(self.others)}
+        if not checks["unique_sysid"] and self.identities:
+            head["sysid_conflict"] = sorted(self.identities)  # two autopilots, one sysid
+        if not (checks["reachable"] and checks["position_estimate"]):
+            head["stopped_in"] = self.state  # what it was still waiting for
+            return head
         telem = self.telemetry[max(self.telemetry)]
         mode = self.adapter.set_mode()
         kind = self.setup.kind
         return {
-            "vehicle": self.sysid, "autopilot": self.adapter.name,
+            **head, "autopilot": self.adapter.name,
             "type": int(self.heartbeat.type), "armed": bool(self.heartbeat.base_mode
                                                               & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
             "custom_mode": int(self.heartbeat.custom_mode),
@@ -427,6 +497,8 @@ class Agent:
             return [("vehicle", self.vehicle_link.encode(beat), None)]
         if self.state == "configuring":
             return self._configure()
+        if self.state == "probing":
+            return self._preflight(now)
         if self.state == "arming":
             return [self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)]
         if self.state == "taking_off":
@@ -499,6 +571,11 @@ class Agent:
     # ------------------------------------------------------------------ chaos link
 
     def _from_medium(self, message, now: float) -> None:
+        if is_chaos(message, PROBE) and int(message.array_id) == self.i:
+            nonce = int(message.time_usec)
+            if nonce in self.probes_sent and nonce not in self.probes_back:
+                self.probes_back[nonce] = (now - self.probes_sent[nonce], probe_intact(message))
+            return
         if not is_chaos(message, RX) or int(message.array_id) != self.i:
             return
         if not finite_values(message, 1 + 2 * self.sc.n_agents):
@@ -569,8 +646,8 @@ class Agent:
         The chaos half goes on (the emulator needs our samples to come back); the motion
         half streams zero setpoints meanwhile, which keeps a PX4 stream alive for the
         return to OFFBOARD and which an autopilot in its hold mode ignores."""
-        if self.state != "flying" or self.last_r_wall is None:
-            return []
+        if self.state != "flying" or self.last_r_wall is None or self.released:
+            return []  # released: the pilot's or the failsafe's, not ours to hold
         lost = now - self.last_r_wall > self.link_timeout
         if lost and not self.held:
             self.held, self.holds = True, self.holds + 1
@@ -614,7 +691,7 @@ class Agent:
         return {"periods": self.tick, "missed": self.missed, "overruns": self.overruns,
                 "replies": len(lat), "latency_s": lat.round(7).tolist(),
                 "safety": dict(self.guard.counts) if self.guard is not None else {},
-                "holds": self.holds}
+                "holds": self.holds, "mode_losses": self.mode_losses}
 
     def _period(self, k: int, telem: ex.Telemetry, ranges, signal, now: float | None = None):
         """Command, integrate, record, transmit: one exchange period from t_k (real time)."""
@@ -782,8 +859,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--stats", help="write real-time figures (latency, missed) as JSON "
                                         "({id}: the agent index)")
     parser.add_argument("--dry-run", action="store_true",
-                        help="connect, wait for the vehicle's position estimate, print what "
-                             "would happen, and stop without arming")
+                        help="preflight: connect, check the vehicle (reachable, one "
+                             "autopilot on its system id, a position estimate) and the chaos "
+                             "link (probes through the medium), print what would happen, and "
+                             "stop without arming; exit 6 if a check failed")
+    parser.add_argument("--preflight-timeout", type=float, default=30.0, metavar="S",
+                        help="--dry-run: s for the vehicle checks before they fail")
     args = parser.parse_args(argv)
     if len(args.id) != len(args.vehicle):
         parser.error(f"{len(args.id)} --id but {len(args.vehicle)} --vehicle "
@@ -810,7 +891,8 @@ def main(argv: list[str] | None = None) -> int:
             files.extend(f for f in (part, tlog) if f is not None)
             agents.append(Agent(scenario, index, lockstep=not args.realtime,
                                 time_scale=args.time_scale, adapter=adapter, tlog=tlog,
-                                part=part, dry_run=args.dry_run))
+                                part=part, dry_run=args.dry_run,
+                                preflight_timeout=args.preflight_timeout))
             prefix = f"{index}:" if several else ""  # one agent: its own links, no group
             transports[f"{prefix}vehicle"] = open_transport(vehicle)
             transports[f"{prefix}medium"] = open_transport(args.medium)
@@ -839,6 +921,8 @@ def main(argv: list[str] | None = None) -> int:
     for agent in agents:
         if agent.report is not None:  # --dry-run: what each would have done
             print(json.dumps(agent.report, indent=2))
+    if args.dry_run and agents and all(agent.report is not None for agent in agents):
+        return 0 if all(agent.report["ok"] for agent in agents) else 6
     return 0 if agents and all(agent.done() for agent in agents) else 3
 
 

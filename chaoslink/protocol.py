@@ -17,6 +17,9 @@ between its ports; private dialects get dropped by routers):
                   data[0] = H(x_i), data[1] = σ_i, data[2] = flags (bit 0: σ valid)
     name "CL_RX"  medium → agent   array_id = agent index, time_usec = sample time (µs)
                   data[0] = r_i, data[1 : 1+N] = relayed σ_j, data[1+N : 1+2N] = φ_ij
+    name "CL_PROBE" agent → medium → agent (echoed): array_id = agent index, time_usec =
+                  a nonce, data = a pattern filling all 58 floats (a preflight proves the
+                  path carries the chaos message whole, both ways)
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-TX, RX = b"CL_TX", b"CL_RX"
+TX, RX, PROBE = b"CL_TX", b"CL_RX", b"CL_PROBE"
 FLOATS = 58  # DEBUG_FLOAT_ARRAY data length
 MAX_DATAGRAM = 2048
 
@@ -146,6 +149,26 @@ def chaos_rx(agent: int, t: float, r: float, sigma: np.ndarray | None = None,
         if bearings is not None:
             data[1 + count:1 + 2 * count] = [float(v) for v in bearings]
     return ChaosArray(time_us(t), RX, agent, data)
+
+
+def probe(agent: int, nonce: int) -> Message:
+    """A message-survival probe: every one of the 58 floats set (the last too, so a path
+    that cuts the message short is caught), each exact in float32."""
+    return ChaosArray(nonce, PROBE, agent, probe_pattern(nonce))
+
+
+def probe_pattern(nonce: int) -> list[float]:
+    return [(k + 1) * 0.5 + nonce % 1024 for k in range(FLOATS)]
+
+
+def probe_echo(message: Message) -> Message:
+    """The medium's answer to a probe: the same array, back."""
+    return ChaosArray(message.time_usec, PROBE, message.array_id, list(message.data))
+
+
+def probe_intact(message: Message) -> bool:
+    """An echoed probe carries exactly the pattern its nonce says."""
+    return list(message.data) == probe_pattern(int(message.time_usec))
 
 
 def time_us(t: float) -> int:

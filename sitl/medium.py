@@ -35,7 +35,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from chaoslink import exchange as ex
-from chaoslink.protocol import TX, Endpoint, chaos_rx, finite_values, is_chaos
+from chaoslink.protocol import PROBE, TX, Endpoint, chaos_rx, finite_values, is_chaos, probe_echo
 from chaoslink.runs import load_scenario
 from chaoslink.simulate import prepare
 from chaoslink.wire import from_global
@@ -108,6 +108,7 @@ class Medium:
         self.held_h = np.zeros(self.count)
         self.stats = [LinkStats() for _ in range(self.count)]
         self.strangers: list[set[int]] = [set() for _ in range(self.count)]  # other sysids
+        self.probes = 0  # preflight probes echoed
         self.next_hello = 0.0
         self.waiting_since: float | None = None
         self.finished = False
@@ -173,6 +174,9 @@ class Medium:
     # ------------------------------------------------------------------ in
 
     def _from_agent(self, message, peer, now: float):
+        if is_chaos(message, PROBE):  # a preflight: the path must carry it both ways
+            self.probes += 1
+            return [("agents", self.agents_endpoint.encode(probe_echo(message)), peer)]
         if not is_chaos(message, TX):
             return []
         agent = int(message.array_id)
@@ -394,7 +398,7 @@ class Medium:
             for reason, count in endpoint.drops.items():
                 drops[reason] = drops.get(reason, 0) + count
         out = {"links": [s.as_dict() for s in self.stats], "drops": drops,
-               "ticks": self.tick, "faults": vars(self.faults)}
+               "ticks": self.tick, "faults": vars(self.faults), "probes": self.probes}
         if not self.lockstep:
             out["late_samples"], out["held_periods"] = self.late_samples, self.held_periods
         return out

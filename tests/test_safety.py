@@ -92,26 +92,52 @@ def test_an_agent_whose_oscillator_diverges_stops_by_name_not_in_silence():
         _swarm(scenario, "ardupilot", max_time=1e4)
 
 
-def test_dry_run_connects_waits_for_the_estimate_reports_and_never_arms(tmp_path):
-    """A real plant process (an ArduPilot rover, 4 s without a position estimate) and a
-    real agent process with --dry-run over UDP: it reports, it exits 0, it never armed."""
+def test_dry_run_is_a_preflight_that_checks_the_vehicle_and_the_chaos_link(tmp_path):
+    """Real plant (an ArduPilot rover, 4 s without a position estimate), medium and agent
+    processes over UDP. --dry-run waits for the estimate, sends five probes through the
+    medium and reports; it exits 0 and never arms. Without a medium, or without a
+    vehicle, the check that cannot pass fails and it exits 6."""
     port = 23_500
     cli = [sys.executable, "-m", "chaoslink.cli"]
     plant = subprocess.Popen([*cli, "plant", "--scenario", "static-five", "--free-run",
                               "--base-port", str(port), "--personality", "ardupilot",
                               "--frame", "rover", "--position-delay", "4.0"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    medium = subprocess.Popen([*cli, "medium", "--scenario", "static-five", "--realtime",
+                               "--base-port", str(port), "--listen",
+                               f"udpin:127.0.0.1:{port + 50}"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+    def dry_run(vehicle, medium_port, *extra):
+        return subprocess.run([*cli, "agent", "--scenario", "static-five", "--id", "0",
+                               "--vehicle", f"udpout:127.0.0.1:{vehicle}",
+                               "--medium", f"udpout:127.0.0.1:{medium_port}", *extra,
+                               "--dry-run"], capture_output=True, text=True, timeout=60,
+                              check=False)
+
     try:
-        out = subprocess.run([*cli, "agent", "--scenario", "static-five", "--id", "0",
-                              "--vehicle", f"udpout:127.0.0.1:{port}",
-                              "--medium", f"udpout:127.0.0.1:{port + 50}",
-                              "--tlog", str(tmp_path / "vehicle-0.tlog"), "--dry-run"],
-                             capture_output=True, text=True, timeout=60, check=False)
+        out = dry_run(port, port + 50, "--tlog", str(tmp_path / "vehicle-0.tlog"))
+        no_medium = dry_run(port, port + 70)
+        no_vehicle = dry_run(port + 80, port + 50, "--preflight-timeout", "2")
     finally:
-        plant.terminate()
-        plant.communicate(timeout=30)
+        for process in (plant, medium):
+            process.terminate()
+            process.communicate(timeout=30)
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout)
+    assert report["ok"] and all(report["checks"].values())
+    assert report["chaos_link"]["returned"] == report["chaos_link"]["intact"] == 5
+    assert 0 < report["chaos_link"]["round_trip_ms_median"] < 100
+    assert report["other_autopilots"] == []  # a vehicle port carries its own vehicle only
+    assert no_medium.returncode == 6, no_medium.stderr
+    failed = json.loads(no_medium.stdout)
+    assert not failed["ok"] and failed["checks"] == {"reachable": True, "unique_sysid": True,
+                                                     "position_estimate": True,
+                                                     "chaos_link": False}
+    assert failed["chaos_link"]["probes"] == 5 and failed["chaos_link"]["returned"] == 0
+    assert no_vehicle.returncode == 6, no_vehicle.stderr
+    lost = json.loads(no_vehicle.stdout)
+    assert not lost["checks"]["reachable"] and lost["stopped_in"] == "waiting"
     assert report["autopilot"] == "ardupilot-rover" and report["armed"] is False
     assert any("custom_mode 15" in step for step in report["would"])
     assert report["home"][0] != 0  # it waited for the estimate
@@ -174,3 +200,59 @@ def test_on_exit_leaves_the_vehicle_as_the_scenario_asks(personality, frame, on_
         assert {v.mode for v in plant.vehicles} == {mode}
     with pytest.raises(ScenarioError, match="on_exit"):
         Safety(on_exit="crash")
+
+
+def test_two_autopilots_on_one_system_id_fail_the_preflight_and_the_medium_ignores_strangers():
+    from chaoslink.agent import Agent
+    from chaoslink.protocol import Endpoint
+    from sitl.medium import Medium
+
+    scenario = load_scenario("static-five", {"coupling": "sampled", "exchange_period": 0.05})
+    agent = Agent(scenario, 0, lockstep=False, dry_run=True, preflight_timeout=1.0)
+    mav = ardupilotmega
+    for autopilot, kind in ((mav.MAV_AUTOPILOT_PX4, mav.MAV_TYPE_QUADROTOR),
+                            (mav.MAV_AUTOPILOT_ARDUPILOTMEGA, mav.MAV_TYPE_GROUND_ROVER)):
+        beat = mav.MAVLink_heartbeat_message(kind, autopilot, 0, 0, 3, 3)
+        agent.on_datagram("vehicle", Endpoint(1, 1).encode(beat), None, 0.1)
+    for t in (0.2, 0.5, 1.0, 1.5):
+        agent.on_timer(t)
+    report = agent.report
+    assert agent.done() and not report["ok"] and not report["checks"]["unique_sysid"]
+    assert len(report["sysid_conflict"]) == 2
+
+    medium = Medium(scenario, lockstep=False)
+    stranger = Endpoint(3, 1)  # vehicle 2's autopilot, heard on vehicle 0's link
+    medium.on_datagram("vehicle-0", stranger.encode(mav.MAVLink_heartbeat_message(
+        mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, 0, 0, 3, 3)), None, 0.0)
+    medium.on_datagram("vehicle-0", stranger.encode(mav.MAVLink_global_position_int_message(
+        0, 350842000, -1066504000, 1510000, 10000, 0, 0, 0, 0)), None, 0.0)
+    assert medium.vehicle_endpoints[0].drops["other_sysid"] == 2
+    assert 0 not in medium.latest_position and medium.strangers[0] == {3}
+
+
+def test_a_vehicle_that_leaves_offboard_is_not_taken_back():
+    """PX4's offboard loss: agent 0's setpoints are lost for a second (real time, virtual
+    clock); its vehicle leaves OFFBOARD for AUTO_LOITER. The agent sees it in HEARTBEAT,
+    counts it and never sets OFFBOARD again (a failsafe's or a pilot's call); the run
+    goes on, the other vehicles fly on."""
+    from bus import Bus
+
+    scenario = load_scenario("five-robots", {"duration": 12.0, "coupling": "sampled",
+                                             "exchange_period": 0.05, "record_interval": 0.5})
+    bus, codec, set_modes = Bus(), ardupilotmega.MAVLink(None), []
+
+    def cut(src, dst, data):
+        if src == ("agent0", "vehicle"):
+            message = codec.decode(bytearray(data))
+            if message.get_type() == "COMMAND_LONG" and message.command == 176:
+                set_modes.append(bus.now)
+            return not 6.0 <= bus.now < 7.0
+        return True
+
+    _, plant, _, agents = _swarm(scenario, "px4", tap=cut, bus=bus, lockstep=False,
+                                 max_time=60.0, step=0.01)
+    assert all(a.done() for a in agents)
+    assert [a.mode_losses for a in agents] == [1, 0, 0, 0, 0]
+    assert plant.vehicles[0].mode == agents[0].adapter.hold_mode
+    assert {v.mode for v in plant.vehicles[1:]} == {agents[0].adapter.follow_mode}
+    assert set_modes and max(set_modes) < 6.0  # none after the loss
