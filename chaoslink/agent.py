@@ -70,7 +70,17 @@ from . import kernel as K
 from .errors import SimulationError
 from .estimator import sigma as sigma_of
 from .motion import ray_directions, repulsion
-from .protocol import PROBE, RX, Endpoint, chaos_tx, finite_values, is_chaos, probe, probe_intact
+from .protocol import (
+    PROBE,
+    RX,
+    Endpoint,
+    chaos_tx,
+    finite_values,
+    is_chaos,
+    probe,
+    probe_intact,
+    signing_for,
+)
 from .runs import load_scenario
 from .safety import Guard, Safety
 from .simulate import prepare
@@ -116,7 +126,8 @@ class Agent:
 
     def __init__(self, scenario, index: int, *, lockstep: bool = True, time_scale: float = 1.0,
                  adapter: Adapter | None = None, tlog=None, part=None,
-                 dry_run: bool = False, preflight_timeout: float = 30.0) -> None:
+                 dry_run: bool = False, preflight_timeout: float = 30.0,
+                 key: bytes | None = None, clock=None) -> None:
         self.sc, self.i = scenario, index
         self.setup = prepare(scenario)
         init = self.setup.initial
@@ -145,8 +156,9 @@ class Agent:
         self.guard = Guard(scenario.safety, scale=self.site.scale,
                            fallback_accel=motion_accel) \
             if scenario.safety is not None else None
-        self.vehicle_link = Endpoint(self.sysid, COMPANION)
-        self.medium_link = Endpoint(self.sysid, COMPANION)
+        # with a key both links are MAVLink 2 signed (link ids 0 and 1 of this system)
+        self.vehicle_link = Endpoint(self.sysid, COMPANION, signing=signing_for(key, 0, clock))
+        self.medium_link = Endpoint(self.sysid, COMPANION, signing=signing_for(key, 1, clock))
         self.adapter = adapter
         self.forced_adapter = adapter is not None
         self.state = "waiting"
@@ -836,7 +848,13 @@ def main(argv: list[str] | None = None) -> int:
     """``chaoslink agent``: the agent of one vehicle, or of several in one process (each
     ``--id`` with its own ``--vehicle``)."""
     from .recording import AgentPart
-    from .transport import TransportError, open_transport, serve_process
+    from .transport import (
+        TransportError,
+        add_signing_arguments,
+        open_transport,
+        serve_process,
+        signing_key,
+    )
     from .vehicle import ADAPTERS
 
     parser = argparse.ArgumentParser(prog="chaoslink agent",
@@ -865,7 +883,9 @@ def main(argv: list[str] | None = None) -> int:
                              "stop without arming; exit 6 if a check failed")
     parser.add_argument("--preflight-timeout", type=float, default=30.0, metavar="S",
                         help="--dry-run: s for the vehicle checks before they fail")
+    add_signing_arguments(parser)
     args = parser.parse_args(argv)
+    key = signing_key(parser, args)
     if len(args.id) != len(args.vehicle):
         parser.error(f"{len(args.id)} --id but {len(args.vehicle)} --vehicle "
                      "(fix: one --vehicle per --id, in the same order)")
@@ -892,7 +912,8 @@ def main(argv: list[str] | None = None) -> int:
             agents.append(Agent(scenario, index, lockstep=not args.realtime,
                                 time_scale=args.time_scale, adapter=adapter, tlog=tlog,
                                 part=part, dry_run=args.dry_run,
-                                preflight_timeout=args.preflight_timeout))
+                                preflight_timeout=args.preflight_timeout, key=key,
+                                clock=time.time))
             prefix = f"{index}:" if several else ""  # one agent: its own links, no group
             transports[f"{prefix}vehicle"] = open_transport(vehicle)
             transports[f"{prefix}medium"] = open_transport(args.medium)

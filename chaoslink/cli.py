@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -142,8 +143,18 @@ def _parser() -> argparse.ArgumentParser:
     swarm.add_argument("--agents-per-process", type=_positive_int, default=1, metavar="K",
                        help="serve K agents in each agent process (default 1: one process "
                             "per vehicle); each keeps its own sysid and links")
+    swarm.add_argument("--key", metavar="FILE",
+                       help="MAVLink 2 signing key for every link of the run (chaoslink "
+                            "keygen FILE makes one)")
+    swarm.add_argument("--require-signing", action="store_true",
+                       help="refuse to start without --key")
     swarm.add_argument("--no-progress", action="store_true")
     swarm.set_defaults(handler=_swarm)
+
+    keygen = sub.add_parser("keygen", help="write a new MAVLink 2 signing key (32 random "
+                                           "bytes, hex) to FILE, readable by you only")
+    keygen.add_argument("file", type=Path)
+    keygen.set_defaults(handler=_keygen)
 
     for name, (_module, text) in PARTS.items():  # dispatched in main(): listed for --help
         sub.add_parser(name, help=text, add_help=False)
@@ -226,7 +237,11 @@ def _swarm(args: argparse.Namespace) -> int:
                          jitter=args.jitter, duplicate=args.duplicate,
                          keep_parts=args.keep_parts,
                          agents_per_process=args.agents_per_process,
-                         on_ground=args.on_ground)
+                         on_ground=args.on_ground, key=args.key)
+    if args.require_signing and args.key is None:
+        print("chaoslink swarm: signing is required (--require-signing) but no key was given "
+              "(fix: --key FILE; chaoslink keygen FILE makes one)", file=sys.stderr)
+        return 2
 
     def announce(plan) -> None:
         table = Table(title=f"{base.name}: {len(plan.vehicles)} vehicles, channel emulator on "
@@ -260,6 +275,21 @@ def _swarm(args: argparse.Namespace) -> int:
           f"drops {channel['drops'] or 'none'}")
     print(f"open it    {_rerun_command()} {result.recording}")
     print(f"wall time  {result.wall_time:.1f} s ({channel['clock']})")
+    return 0
+
+
+def _keygen(args: argparse.Namespace) -> int:
+    import secrets
+
+    try:
+        fd = os.open(args.file, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        print(f"chaoslink keygen: {args.file} exists; not overwritten (a key in use would "
+              "be lost)", file=sys.stderr)
+        return 1
+    with os.fdopen(fd, "w") as handle:
+        handle.write(secrets.token_bytes(32).hex() + "\n")
+    print(f"signing key written to {args.file} (mode 600): give it to every part with --key")
     return 0
 
 

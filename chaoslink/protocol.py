@@ -8,7 +8,15 @@ the agent's transport own those). pymavlink's quirks are wrapped once:
   decoded on its own with ``MAVLink.decode`` (which checks length, CRC and signature);
 * what ``decode`` rejects, and what is left over, becomes a counted drop by reason;
 * only ``send()`` advances the sequence number, and we never call ``send()``: each
-  :class:`Endpoint` keeps the sequence of its own link.
+  :class:`Endpoint` keeps the sequence of its own link;
+* signing (MAVLink 2, a shared 32-byte key): pymavlink signs what we send, but its
+  checks of what comes in have two gaps — it stores a packet's timestamp *before* it
+  verifies the signature (one forged packet stamped far ahead locks the real sender of
+  that stream out), and it hands a packet whose signature fails to the
+  allow-unsigned callback as if it carried none. :class:`Signing` checks every frame
+  itself before pymavlink sees it: signature first, then the stream's timestamp; nothing
+  unsigned passes. Drops are counted by reason (``unsigned``, ``bad_signature``,
+  ``replayed``, ``stale_timestamp``, ``future_timestamp``).
 
 The chaos exchange uses DEBUG_FLOAT_ARRAY from common.xml (ArduPilot forwards it
 between its ports; private dialects get dropped by routers):
@@ -25,11 +33,17 @@ between its ports; private dialects get dropped by routers):
 from __future__ import annotations
 
 import collections
+import hashlib
+import hmac
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
+
+from .errors import ChaoslinkError
 
 TX, RX, PROBE = b"CL_TX", b"CL_RX", b"CL_PROBE"
 FLOATS = 58  # DEBUG_FLOAT_ARRAY data length
@@ -51,9 +65,92 @@ def _reason(text: str) -> str:
     return "malformed"
 
 
+EPOCH_2015 = 1_420_070_400  # MAVLink signing timestamps: 10 µs units since 2015-01-01 UTC
+KEY_BYTES = 32
+SIGNATURE_BLOCK = 13        # link id, 48-bit timestamp, 48-bit signature
+
+
+class SigningError(ChaoslinkError):
+    """A signing key that cannot be used (the message says why and what to do)."""
+
+
+def load_key(path: str | Path) -> bytes:
+    """A 32-byte signing secret from a file: the raw bytes, or 64 hex digits."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise SigningError(f"signing key {path}: no such file (fix: chaoslink keygen "
+                        f"{path})") from None
+    except OSError as exc:
+        raise SigningError(f"signing key {path}: {exc.strerror}") from None
+    if len(data) == KEY_BYTES:
+        return data
+    text = data.strip()
+    if len(text) == 2 * KEY_BYTES:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    raise SigningError(f"signing key {path}: {len(data)} bytes; a MAVLink 2 signing key is a "
+                    "32-byte secret, raw or as 64 hex digits (fix: chaoslink keygen FILE)")
+
+
+@dataclass
+class Signing:
+    """MAVLink 2 signing of one link: ``key`` shared by everyone on it, this end's
+    ``link_id``, and a wall clock (UNIX seconds; injected: the core reads no clock)."""
+
+    key: bytes
+    link_id: int
+    clock: Callable[[], float]
+    window: float = 60.0  # s: a new stream's first timestamp this close to our clock
+    streams: dict = field(default_factory=dict)  # (link id, sysid, compid) → last timestamp
+
+    def __post_init__(self) -> None:
+        if len(self.key) != KEY_BYTES:
+            raise SigningError(f"a signing key is {KEY_BYTES} bytes, got {len(self.key)}")
+
+    def now(self) -> int:
+        return int((self.clock() - EPOCH_2015) * 1e5)
+
+    def check(self, frame: bytes) -> str | None:
+        """Why ``frame`` must be dropped, or None: signature first, then the timestamp
+        (a frame that fails its signature changes nothing)."""
+        if frame[0] != 0xFD or not frame[2] & mavlink.MAVLINK_IFLAG_SIGNED or \
+                len(frame) < 12 + SIGNATURE_BLOCK:
+            return "unsigned"
+        expected = hashlib.sha256(self.key + frame[:-6]).digest()[:6]
+        if not hmac.compare_digest(expected, frame[-6:]):
+            return "bad_signature"  # a wrong key, a forgery or tampering: never "unsigned"
+        stream = (frame[-13], frame[5], frame[6])
+        stamp = int.from_bytes(frame[-12:-6], "little")
+        last = self.streams.get(stream)
+        if last is not None and stamp <= last:
+            return "replayed"
+        now, window = self.now(), int(self.window * 1e5)
+        if last is None and stamp < now - window:
+            return "stale_timestamp"
+        if stamp > now + window:
+            return "future_timestamp"  # a key holder's clock far ahead: refused
+        self.streams[stream] = stamp
+        return None
+
+
+def signing_for(key: bytes | None, link_id: int,
+                clock: Callable[[], float] | None) -> Signing | None:
+    """The Signing of one link, or None without a key."""
+    if key is None:
+        return None
+    if clock is None:
+        raise SigningError("signing needs a wall clock (UNIX seconds) for its timestamps")
+    return Signing(key, link_id, clock)
+
+
 @dataclass
 class Endpoint:
-    """One end of one MAVLink link: decodes datagrams, encodes messages with its own seq."""
+    """One end of one MAVLink link: decodes datagrams, encodes messages with its own seq;
+    with ``signing``, signs what it sends and drops what is not signed with the key."""
 
     system_id: int
     component_id: int = 1
@@ -62,12 +159,17 @@ class Endpoint:
     sent: int = 0
     mavlink1: int = 0
     drops: collections.Counter = field(default_factory=collections.Counter)
+    signing: Signing | None = None
 
     def __post_init__(self) -> None:
         self._encoder = mavlink.MAVLink(None, srcSystem=self.system_id,
                                         srcComponent=self.component_id)
         self._decoder = mavlink.MAVLink(None, srcSystem=self.system_id,
                                         srcComponent=self.component_id)
+        if self.signing is not None:  # pymavlink signs; checks are ours (Signing.check)
+            sign = self._encoder.signing
+            sign.secret_key, sign.link_id, sign.sign_outgoing = \
+                self.signing.key, self.signing.link_id, True
 
     def receive(self, datagram: bytes) -> list[Message]:
         """Every message of one datagram; anything else is a counted drop.
@@ -87,6 +189,11 @@ class Endpoint:
         frames, rest = split_frames(datagram)
         out = []
         for frame in frames:
+            if self.signing is not None:
+                reason = self.signing.check(frame)
+                if reason is not None:
+                    self.drops[reason] += 1
+                    continue
             try:
                 message = self._decoder.decode(bytearray(frame))
             except mavlink.MAVError as exc:
@@ -109,6 +216,9 @@ class Endpoint:
     def encode(self, message: Message) -> bytes:
         """The message as a MAVLink 2 datagram from this endpoint, sequence advanced."""
         self._encoder.seq = self.sequence
+        if self.signing is not None:  # the clock's, and never one already used
+            sign = self._encoder.signing
+            sign.timestamp = max(sign.timestamp, self.signing.now())
         data = message.pack(self._encoder)
         self.sequence = (self.sequence + 1) % 256
         self.sent += 1

@@ -205,6 +205,35 @@ def open_transport(text: str | Address) -> Transport:
     return StreamTransport(address)
 
 
+# --------------------------------------------------------------------------- signing
+
+
+def add_signing_arguments(parser) -> None:
+    """``--key FILE`` and ``--require-signing`` on a part's command line."""
+    parser.add_argument("--key", metavar="FILE",
+                        help="MAVLink 2 signing key (32 bytes, raw or 64 hex digits; "
+                             "chaoslink keygen FILE): sign everything sent, drop everything "
+                             "received that is not signed with it")
+    parser.add_argument("--require-signing", action="store_true",
+                        help="refuse to start without --key")
+
+
+def signing_key(parser, args) -> bytes | None:
+    """The key the arguments name (argparse's error, which exits 2, if it is bad or if
+    signing is required and none is given)."""
+    from .protocol import SigningError, load_key
+
+    if args.key is None:
+        if args.require_signing:
+            parser.error("signing is required (--require-signing) but no key was given "
+                         "(fix: --key FILE; chaoslink keygen FILE makes one)")
+        return None
+    try:
+        return load_key(args.key)
+    except SigningError as exc:
+        parser.error(str(exc))
+
+
 # --------------------------------------------------------------------------- the loop
 
 Outgoing = list[tuple[str, bytes, object | None]]  # (link, datagram, peer or None for all)

@@ -35,7 +35,16 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from chaoslink import exchange as ex
-from chaoslink.protocol import PROBE, TX, Endpoint, chaos_rx, finite_values, is_chaos, probe_echo
+from chaoslink.protocol import (
+    PROBE,
+    TX,
+    Endpoint,
+    chaos_rx,
+    finite_values,
+    is_chaos,
+    probe_echo,
+    signing_for,
+)
 from chaoslink.runs import load_scenario
 from chaoslink.simulate import prepare
 from chaoslink.wire import from_global
@@ -88,6 +97,8 @@ class Medium:
     time_scale: float = 1.0
     faults: Faults = field(default_factory=Faults)
     recorder: object | None = None
+    key: bytes | None = None  # MAVLink 2 signing of every link (see chaoslink.protocol)
+    clock: object | None = None  # wall clock for the signatures' timestamps
 
     def __post_init__(self) -> None:
         sc = self.scenario
@@ -98,8 +109,11 @@ class Medium:
         self.ticks_total = self.setup.n_steps // self.k_ex
         self.rec_ticks = max(1, self.setup.record_every // self.k_ex)
         self.tick = 0
-        self.agents_endpoint = Endpoint(MEDIUM_SYSID, 1)
-        self.vehicle_endpoints = [Endpoint(MEDIUM_SYSID, 1) for _ in range(self.count)]
+        self.agents_endpoint = Endpoint(MEDIUM_SYSID, 1,
+                                        signing=signing_for(self.key, 0, self.clock))
+        self.vehicle_endpoints = [Endpoint(MEDIUM_SYSID, 1,
+                                           signing=signing_for(self.key, 1 + i, self.clock))
+                                  for i in range(self.count)]
         self.agent_peer: dict[int, object] = {}
         self.h: dict[tuple[int, int], tuple[float, float]] = {}
         self.positions: dict[tuple[int, int], np.ndarray] = {}
@@ -409,7 +423,14 @@ class Medium:
 
 def main(argv: list[str] | None = None) -> int:
     from chaoslink.recording import ChannelPart
-    from chaoslink.transport import UdpTransport, open_transport, parse, serve_process
+    from chaoslink.transport import (
+        UdpTransport,
+        add_signing_arguments,
+        open_transport,
+        parse,
+        serve_process,
+        signing_key,
+    )
     from sitl.plant import _indices, port_of
 
     parser = argparse.ArgumentParser(prog="chaoslink medium",
@@ -436,14 +457,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--stats", help="write link statistics here (JSON) at the end")
     parser.add_argument("--progress", action="store_true",
                         help="print 'progress PERIOD TOTAL' lines on stdout (for the launcher)")
+    add_signing_arguments(parser)
     args = parser.parse_args(argv)
+    key = signing_key(parser, args)
     logging.basicConfig(level=logging.INFO, format="medium %(levelname)s %(message)s")
     scenario = load_scenario(args.scenario, json.loads(args.overrides))
     faults = Faults(args.loss, args.latency, args.jitter, args.duplicate, scenario.seed)
     recorder = ChannelPart(args.record, args.recording_id, external=args.external) \
         if args.record else None
     medium = Medium(scenario, lockstep=not args.realtime, time_scale=args.time_scale,
-                    faults=faults, recorder=recorder)
+                    faults=faults, recorder=recorder, key=key, clock=time.time)
     vehicles = args.vehicle or [f"udpout:127.0.0.1:{port_of(args.base_port, i)}"
                                 for i in range(scenario.n_agents)]
     transports = {"agents": UdpTransport(parse(args.listen))}

@@ -68,7 +68,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from chaoslink import exchange as ex
 from chaoslink import kernel as K
 from chaoslink.motion import scan
-from chaoslink.protocol import Endpoint
+from chaoslink.protocol import Endpoint, signing_for
 from chaoslink.runs import load_scenario
 from chaoslink.simulate import prepare
 from chaoslink.vehicle import (
@@ -174,7 +174,7 @@ class Plant:
                  recorder=None, free_run: bool = False, frame: str = "copter",
                  position_delay: float = 0.0, local_origin: str = "site",
                  hosted: list[int] | None = None, uptime: float = 0.0,
-                 on_ground: bool = False) -> None:
+                 on_ground: bool = False, key: bytes | None = None, clock=None) -> None:
         self.sc = scenario
         self.setup = prepare(scenario)
         self.site = ex.site_of(scenario)
@@ -229,8 +229,8 @@ class Plant:
         if on_ground and frame != "copter":
             raise ValueError(f"on_ground: only a copter takes off (frame {frame!r} is on the "
                              "ground already)")
-        self.vehicles = [Vehicle(i, row, Endpoint(i + 1, 1), adapter)
-                         for row, i in enumerate(self.hosted)]
+        self.vehicles = [Vehicle(i, row, Endpoint(i + 1, 1, signing=signing_for(key, 0, clock)),
+                                 adapter) for row, i in enumerate(self.hosted)]
         self.by_index = {vehicle.index: vehicle for vehicle in self.vehicles}
         self.on_ground = on_ground
         for vehicle in self.vehicles:  # on the ground: PX4 in HOLD, ArduPilot in STABILIZE
@@ -755,7 +755,8 @@ def _cm(value: float) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     from chaoslink.recording import PlantPart
-    from chaoslink.transport import UdpTransport, parse, serve_process
+    from chaoslink.transport import UdpTransport, add_signing_arguments, parse, serve_process, \
+        signing_key
 
     parser = argparse.ArgumentParser(prog="chaoslink plant", description="chaoslink SITL plant")
     parser.add_argument("--scenario", required=True)
@@ -785,7 +786,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="copters start on the ground and need MAV_CMD_NAV_TAKEOFF")
     parser.add_argument("--record", help="write positions to this .rrd part")
     parser.add_argument("--recording-id", default="")
+    add_signing_arguments(parser)
     args = parser.parse_args(argv)
+    key = signing_key(parser, args)
     logging.basicConfig(level=logging.INFO, format="plant %(levelname)s %(message)s")
     scenario = load_scenario(args.scenario, json.loads(args.overrides))
     realtime = args.realtime or args.free_run
@@ -794,7 +797,8 @@ def main(argv: list[str] | None = None) -> int:
                       time_scale=args.time_scale, clock_start=time.monotonic(),
                       free_run=args.free_run, frame=args.frame,
                       position_delay=args.position_delay, local_origin=args.local_origin,
-                      hosted=args.vehicles, uptime=args.uptime, on_ground=args.on_ground)
+                      hosted=args.vehicles, uptime=args.uptime, on_ground=args.on_ground,
+                      key=key, clock=time.time)
     except ValueError as exc:
         parser.error(str(exc))
     if args.record:

@@ -191,6 +191,7 @@ class Options:
     keep_parts: bool = False
     agents_per_process: int = 1
     on_ground: bool = False
+    key: str | None = None  # a signing key file: every link of the run MAVLink 2 signed
 
 
 @dataclass
@@ -244,6 +245,14 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
     common = ["--scenario", scenario_arg, "--overrides", json.dumps(overrides),
               "--recording-id", recording_id]
     clock = (["--realtime", "--time-scale", str(options.time_scale)] if options.realtime else [])
+    if options.key is not None:  # every part signs and checks with it
+        from chaoslink.protocol import SigningError, load_key
+
+        try:
+            load_key(options.key)
+        except SigningError as exc:
+            raise SwarmError(str(exc)) from None
+        common += ["--key", str(Path(options.key).resolve())]
     py = [sys.executable, "-u", "-m"]
     host = the_plan.host
     hosted = ["--vehicles", ",".join(map(str, the_plan.sitl))] if the_plan.external else []

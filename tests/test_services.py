@@ -20,13 +20,14 @@ from sitl.plant import Plant
 
 
 def _swarm(scenario, personality="px4", tap=None, per_process=None, bus=None, max_time=300,
-           lockstep=True, step=0.05, **plant):
+           lockstep=True, step=0.05, key=None, **plant):
     bus = bus or Bus()
     bus.tap = tap
+    signed = {"key": key, "clock": lambda: 1.8e9 + bus.now} if key is not None else {}
     plant = Plant(scenario, personality=personality, lockstep=lockstep, clock_start=0.0,
-                  **plant)
-    medium = Medium(scenario, lockstep=lockstep)
-    agents = [Agent(scenario, i, lockstep=lockstep) for i in range(scenario.n_agents)]
+                  **plant, **signed)
+    medium = Medium(scenario, lockstep=lockstep, **signed)
+    agents = [Agent(scenario, i, lockstep=lockstep, **signed) for i in range(scenario.n_agents)]
     bus.add("plant", plant)
     bus.add("medium", medium)
     for i, agent in enumerate(agents):
