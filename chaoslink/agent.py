@@ -77,6 +77,7 @@ from .protocol import (
     chaos_tx,
     finite_values,
     is_chaos,
+    plausible,
     probe,
     probe_intact,
     signing_for,
@@ -99,6 +100,9 @@ log = logging.getLogger("chaoslink.agent")
 RETRY = 0.25  # s between repeats of an unanswered command or message
 ORIGIN_TOLERANCE = 0.5  # m: a vehicle's local origin this close to the site's is the site's
 LEAD = 1  # lockstep: periods the motion may run ahead of the chaos (module docstring)
+WINDOW = 64  # periods around ours an r may be stamped with (further: dropped, counted)
+POSITION_LIMIT = 1e7  # m: a LOCAL_POSITION_NED further out is not a position
+SPEED_LIMIT = 1e4     # m/s
 COMPANION = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 
 STATES = ("waiting", "configuring", "arming", "taking_off", "prestreaming", "moding", "flying",
@@ -275,6 +279,9 @@ class Agent:
             if not self.forced_adapter:
                 self.adapter = adapter_for(message)
             return self._advance_state(now)
+        if kind in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT") and not self._plausible(message):
+            self.vehicle_link.drops["bad_values"] += 1  # NaN, inf, 1e38, off the Earth
+            return []
         if kind == "LOCAL_POSITION_NED":
             tick = self._tick_of_ms(message.time_boot_ms)
             if not self.lockstep:  # real time flies on the latest: an autopilot's
@@ -316,6 +323,14 @@ class Agent:
                 self.scans.clear()
             self.scans[self._tick_of_ms(message.time_usec / 1000.0)] = self._ranges(message)
         return []
+
+    @staticmethod
+    def _plausible(message) -> bool:
+        if message.get_type() == "LOCAL_POSITION_NED":
+            return plausible(message.x, message.y, message.z, limit=POSITION_LIMIT) and \
+                plausible(message.vx, message.vy, message.vz, limit=SPEED_LIMIT)
+        return -900_000_000 <= message.lat <= 900_000_000 and \
+            -1_800_000_000 <= message.lon <= 1_800_000_000
 
     def _ranges(self, message) -> np.ndarray:
         sensor = self.sc.motion.sensor
@@ -594,10 +609,16 @@ class Agent:
             self.medium_link.drops["bad_values"] += 1
             return
         tick = self._tick_of_us(message.time_usec)
+        if abs(tick - self.tick) > WINDOW:  # not a period near ours: would be kept forever
+            self.medium_link.drops["out_of_window"] += 1
+            return
         relay = None
         if self.setup.kind == "formation" or self.sc.identification is not None:
             count = self.sc.n_agents
             sigma = np.array(message.data[1:1 + count], dtype=float)
+            if not np.all(sigma > 0.0):  # σ_j = 1/Σ A_jk
+                self.medium_link.drops["bad_values"] += 1
+                return
             bearings = np.zeros((count, count))
             bearings[self.i] = np.array(message.data[1 + count:1 + 2 * count], dtype=float)
             relay = ex.Relay(sigma, bearings)

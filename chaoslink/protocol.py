@@ -295,9 +295,18 @@ def _name(message: Message) -> bytes:
     return name.encode() if isinstance(name, str) else bytes(name).rstrip(b"\0")
 
 
-def finite_values(message: Message, count: int) -> bool:
-    """The first ``count`` floats are all finite (bad values are dropped, not used)."""
-    return all(map(math.isfinite, message.data[:count]))
+CHAOS_LIMIT = 1e6  # |H|, |r|, σ: an oscillator's output is O(10); beyond this, garbage
+
+
+def finite_values(message: Message, count: int, limit: float = CHAOS_LIMIT) -> bool:
+    """The first ``count`` floats are finite and within ``limit`` (bad values — NaN, inf,
+    1e38 — are dropped, not used)."""
+    return all(math.isfinite(v) and abs(v) <= limit for v in message.data[:count])
+
+
+def plausible(*values: float, limit: float) -> bool:
+    """Every value finite and within ``limit`` (telemetry, setpoints, command params)."""
+    return all(math.isfinite(v) and abs(v) <= limit for v in values)
 
 
 def split_frames(buffer: bytes) -> tuple[list[bytes], bytes]:

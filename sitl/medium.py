@@ -197,11 +197,14 @@ class Medium:
         if not 0 <= agent < self.count:
             self.agents_endpoint.drops["unknown_agent"] += 1
             return []
-        if not finite_values(message, 2):
+        if not finite_values(message, 2) or not message.data[1] > 0.0:  # σ = 1/Σ A > 0
             self.stats[agent].bad_values += 1
             return []
-        self.agent_peer[agent] = peer
         tick = int(round(message.time_usec / (self.period * 1e6)))
+        if tick > self.tick + WINDOW:  # not a period of this run: kept, it would grow
+            self.agents_endpoint.drops["out_of_window"] += 1  # without bound
+            return []
+        self.agent_peer[agent] = peer
         key = (agent, tick)
         if key in self.h or (self.lockstep and tick < self.tick) or tick < self.tick - WINDOW:
             self.stats[agent].uplink_duplicates += 1  # a repeat, or older than we keep

@@ -68,7 +68,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from chaoslink import exchange as ex
 from chaoslink import kernel as K
 from chaoslink.motion import scan
-from chaoslink.protocol import Endpoint, signing_for
+from chaoslink.protocol import Endpoint, plausible, signing_for
 from chaoslink.runs import load_scenario
 from chaoslink.simulate import prepare
 from chaoslink.vehicle import (
@@ -87,6 +87,7 @@ from chaoslink.wire import SECTORS, ranges_to_cm, scan_offset, sector_of_ray, to
 log = logging.getLogger("sitl.plant")
 TAU_V = 0.5  # s, the velocity loop of velocity setpoints and of braking to a hold
 HISTORY = 32  # lockstep: streamed messages kept per vehicle, for requests of a past one
+LOCKSTEP_AHEAD = 2  # lockstep: periods ahead of the clock a setpoint may be stamped for
 IDLE_STREAM = 0.25  # s of wall time between position reports before the clock starts
 WALL_STREAMS = {mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
                 mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
@@ -364,6 +365,14 @@ class Plant:
     def _command_ack(self, vehicle: Vehicle, cmd, now: float, streams: Streams):
         result = mavlink.MAV_RESULT_ACCEPTED
         c = cmd.command
+        bad = _bad_params(cmd)
+        if bad is not None:  # NaN where a number is needed, an id that is not one, ...
+            vehicle.endpoint.drops["bad_command"] += 1
+            log.warning("vehicle %d: command %d refused: %s", vehicle.index + 1, c, bad) \
+                if vehicle.endpoint.drops["bad_command"] <= 3 else None
+            return mavlink.MAVLink_command_ack_message(c, mavlink.MAV_RESULT_DENIED, 0, 0,
+                                                       cmd.get_srcSystem(),
+                                                       cmd.get_srcComponent())
         if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             if cmd.param1 >= 0.5 and not vehicle.armed and not self.has_position(now):
                 self.arming_refused += 1
@@ -488,6 +497,10 @@ class Plant:
         return span >= vehicle.adapter.prestream and vehicle.stream_count >= 2 * span
 
     def _setpoint(self, vehicle: Vehicle, sp, now: float) -> None:
+        if not plausible(sp.x, sp.y, sp.z, limit=1e7) or \
+                not plausible(sp.vx, sp.vy, sp.vz, sp.afx, sp.afy, sp.afz, limit=1e4):
+            vehicle.endpoint.drops["bad_setpoint"] += 1  # NaN, inf, 1e38: never flown
+            return
         if now - vehicle.last_stream > 0.5:  # a gap ends a stream (PX4 needs > 2 Hz)
             vehicle.stream_since, vehicle.stream_count = now, 0
         vehicle.last_stream = now
@@ -512,6 +525,9 @@ class Plant:
         if self.lockstep and vehicle.setpoint_tick is not None and tick < vehicle.setpoint_tick:
             vehicle.endpoint.drops["stale_setpoint"] += 1
             return  # an older command overtaken by the current one
+        if self.lockstep and tick > self.tick + LOCKSTEP_AHEAD:
+            vehicle.endpoint.drops["out_of_window"] += 1  # stamped for a period far ahead:
+            return  # held, it would stop the clock (every later setpoint "stale")
         vehicle.setpoint = (mask, position, velocity, accel)
         vehicle.setpoint_sim = self.sim
         vehicle.holding = False
@@ -732,6 +748,23 @@ class Plant:
         if self.recorder is not None and abs(k - round(k)) < 1e-6 and t > self.last_recorded:
             self.last_recorded = t
             self.recorder.add(t, self.p.copy(), ex.leader_of(self.sc, t))
+
+
+def _bad_params(cmd) -> str | None:
+    """Why a COMMAND_LONG's parameters make no sense for its command, or None."""
+    c = cmd.command
+    whole = lambda v: math.isfinite(v) and v == int(v) and 0 <= v < 2**32  # noqa: E731
+    if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and cmd.param1 not in (0.0, 1.0):
+        return f"param1 {cmd.param1!r} is neither 0 (disarm) nor 1 (arm)"
+    if c == mavlink.MAV_CMD_DO_SET_MODE and not all(map(whole, (cmd.param1, cmd.param2,
+                                                                cmd.param3))):
+        return "mode params must be whole numbers"
+    if c in (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_REQUEST_MESSAGE) and \
+            not whole(cmd.param1):
+        return f"param1 {cmd.param1!r} is not a message id"
+    if c == mavlink.MAV_CMD_REQUEST_MESSAGE and cmd.param3 == 1 and not whole(cmd.param2):
+        return f"param2 {cmd.param2!r} is not a time_boot_ms"
+    return None
 
 
 def _indices(text: str) -> list[int]:
