@@ -155,6 +155,7 @@ class Agent:
         self.held = False     # in hold for a lost chaos link; back when r is back
         self.holds = 0
         self.released = False  # out of the follow mode, not by us (pilot, failsafe)
+        self.joined_at: int | None = None  # real time: the period a restarted agent joined
         self.mode_losses = 0
         self.next_resume = 0.0
         self.guard = Guard(scenario.safety, scale=self.site.scale,
@@ -609,25 +610,28 @@ class Agent:
             self.medium_link.drops["bad_values"] += 1
             return
         tick = self._tick_of_us(message.time_usec)
-        if abs(tick - self.tick) > WINDOW:  # not a period near ours: would be kept forever
+        joining = not self.lockstep and self.started_wall is None
+        if abs(tick - self.tick) > WINDOW and not joining:  # not near ours: kept forever
             self.medium_link.drops["out_of_window"] += 1
             return
         relay = None
         if self.setup.kind == "formation" or self.sc.identification is not None:
             count = self.sc.n_agents
             sigma = np.array(message.data[1:1 + count], dtype=float)
-            if not np.all(sigma > 0.0):  # σ_j = 1/Σ A_jk
-                self.medium_link.drops["bad_values"] += 1
-                return
             bearings = np.zeros((count, count))
             bearings[self.i] = np.array(message.data[1 + count:1 + 2 * count], dtype=float)
             relay = ex.Relay(sigma, bearings)
         self.last_r_wall = now
-        if not self.lockstep and self.started_wall is None and self.state == "flying":
+        if joining and self.state == "flying":
             # real time: the swarm's clock starts when r_0 is back. The medium relays
             # period 0 once every agent's first sample is in, so every agent starts at
             # the same moment, whatever its vehicle's clock says
             self.started_wall = now - tick * self.period / self.time_scale
+            if tick > 0:  # the swarm flies already (this agent was restarted): join it at
+                self.tick = self.motion_tick = tick  # its period, from our initial state
+                self.joined_at = tick
+                log.info("agent %d: joins the running swarm at t = %g", self.i,
+                         tick * self.period)
         if tick in self.sent_at:
             self.latency.append(now - self.sent_at.pop(tick))
         self.signal[tick] = (float(message.data[0]), relay)

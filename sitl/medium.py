@@ -123,6 +123,7 @@ class Medium:
         self.stats = [LinkStats() for _ in range(self.count)]
         self.strangers: list[set[int]] = [set() for _ in range(self.count)]  # other sysids
         self.probes = 0  # preflight probes echoed
+        self.joined_at: int | None = None  # real time: the period a restarted medium joined
         self.next_hello = 0.0
         self.waiting_since: float | None = None
         self.finished = False
@@ -197,10 +198,14 @@ class Medium:
         if not 0 <= agent < self.count:
             self.agents_endpoint.drops["unknown_agent"] += 1
             return []
-        if not finite_values(message, 2) or not message.data[1] > 0.0:  # σ = 1/Σ A > 0
+        if not finite_values(message, 2):  # (σ may be 0, or < 0 unclamped: its sign is free)
             self.stats[agent].bad_values += 1
             return []
         tick = int(round(message.time_usec / (self.period * 1e6)))
+        if not self.lockstep and self.tick == 0 and not self.first_arrival and tick > 0 \
+                and not self.h:  # restarted in a running swarm: its period is the agents'
+            self.tick = self.joined_at = tick
+            log.info("joins the running swarm at t = %g", tick * self.period)
         if tick > self.tick + WINDOW:  # not a period of this run: kept, it would grow
             self.agents_endpoint.drops["out_of_window"] += 1  # without bound
             return []

@@ -69,8 +69,8 @@ _agent = Agent(load_scenario("three-ellipses", {"coupling": "sampled",
 @given(st.lists(st.floats(width=32) | st.sampled_from([math.nan, math.inf, -1e38, 1e38]),
                 min_size=7, max_size=7), st.integers(0, 10**9))
 def test_an_agent_keeps_only_sane_replies(values, time_usec):
-    """r, the relayed σ_j and bearings from the wire: stored only if finite, bounded and
-    σ_j > 0, stamped near the agent's own period; anything else is a counted drop."""
+    """r, the relayed σ_j and bearings from the wire: stored only if finite and bounded,
+    stamped near the agent's own period; anything else is a counted drop."""
     agent = _agent
     agent.signal.clear()
     agent.medium_link.drops.clear()
@@ -83,7 +83,7 @@ def test_an_agent_keeps_only_sane_replies(values, time_usec):
     if stored:
         r, relay = stored[0]
         assert math.isfinite(r) and abs(r) <= pr.CHAOS_LIMIT
-        assert np.all(np.isfinite(relay.sigma)) and np.all(relay.sigma > 0)
+        assert np.all(np.isfinite(relay.sigma)) and np.all(np.abs(relay.sigma) <= pr.CHAOS_LIMIT)
         assert np.all(np.isfinite(relay.bearings))
     else:
         assert sum(agent.medium_link.drops.values()) == 1

@@ -9,7 +9,7 @@ goes to the service that got it, on its ports, from a stranger's address, until 
 the three — the plant's vehicle ports, the emulator's ports, the agents' ports — has had
 ``--datagrams``. The kinds (``KINDS``): random bytes, valid frames cut short, oversized
 datagrams, bad CRC, unknown message ids, MAVLink 1 frames, and valid frames carrying NaN,
-inf, ±1e38 or a negative σ in the fields each service uses (chaos samples and replies,
+inf or ±1e38 in the fields each service uses (chaos samples and replies,
 positions, setpoints, command parameters), sent as fast as the services take them.
 
 It checks, and prints per service and kind: no exception; every bad datagram moved at
@@ -118,8 +118,7 @@ class Fuzzer:
         v = self._value
         if service == "medium" and link == "agents":  # a chaos sample: H, σ
             data = [0.0] * FLOATS
-            data[0], data[1] = (v(finite), 1.0) if self.rng.random() < 0.5 else \
-                (1.0, v(finite) if not finite or self.rng.random() < 0.5 else -1.0)
+            data[0], data[1] = (v(finite), 1.0) if self.rng.random() < 0.5 else (1.0, v(finite))
             return ChaosArray(int(self.rng.integers(0, 10**7)), b"CL_TX",
                               int(self.rng.integers(5)), data)
         if service == "agent" and link == "medium":  # r and the relayed σ, bearings
