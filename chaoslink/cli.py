@@ -260,12 +260,12 @@ def _swarm(args: argparse.Namespace) -> int:
         with _progress(console, not args.no_progress, label) as update:
             result = sw.run(args.scenario, overrides, out,
                             options, announce=announce, progress=update)
-    except sw.SwarmInterrupted as exc:
-        print(f"chaoslink swarm: {exc}", file=sys.stderr)
-        return 128 + exc.signum
     except sw.SwarmError as exc:
         print(f"chaoslink swarm: {exc}", file=sys.stderr)
-        return 1
+        if exc.recording is not None:
+            print(f"chaoslink swarm: what was recorded until then: {exc.recording} (parts and "
+                  f"tlogs kept in {exc.recording.parent})", file=sys.stderr)
+        return 128 + exc.signum if isinstance(exc, sw.SwarmInterrupted) else 1
     _print_summary(result.summary)
     channel = result.summary["swarm"]
     lost = sum(link["uplink_lost"] + link["downlink_lost"] for link in channel["links"])

@@ -29,6 +29,7 @@ run; nothing is logged from inside the dynamics.
 from __future__ import annotations
 
 import json
+import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -276,21 +277,27 @@ class Part:
     between a datagram in and the answer out.
     """
 
-    def __init__(self, path: str | Path, recording_id: str, *, batch: int = 50) -> None:
-        self.path, self.batch = Path(path), batch
+    def __init__(self, path: str | Path, recording_id: str, *, batch: int = 50,
+                 max_age: float = 0.5) -> None:
+        self.path, self.batch, self.max_age = Path(path), batch, max_age
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id,
                                       send_properties=False)
         self.rec.save(str(self.path))
         self.rows: list[tuple] = []
+        self.oldest: float | None = None  # when the oldest unsent row was added
 
     def add(self, t: float, *values: Any) -> None:
+        if not self.rows:
+            self.oldest = time.monotonic()
         self.rows.append((t, *values))
         if len(self.rows) >= 4 * self.batch:  # no idle time at all: do not grow unbounded
             self.flush()
 
     def idle(self) -> None:
-        """Send a full batch, if there is one (between periods, off the critical path)."""
-        if len(self.rows) >= self.batch:
+        """Send a full batch, or rows older than ``max_age`` s (between periods, off the
+        critical path): a process killed outright loses at most that much."""
+        if len(self.rows) >= self.batch or \
+                (self.rows and time.monotonic() - self.oldest > self.max_age):
             self.flush()
 
     def flush(self, *, wait: bool = False) -> None:
@@ -406,9 +413,12 @@ class AgentPart(Part):
 
 
 def merge_parts(path: Path, recording_id: str, scenario: Any, parts: list[Path],
-                info: RunInfo, **extra: Any) -> list[str]:
+                info: RunInfo, *, partial: bool = False, **extra: Any) -> list[str]:
     """The run's recording from its parts: properties, blueprint, static world, every
-    part's chunks and the derived columns. Returns the parts that could not be read."""
+    part's chunks and the derived columns. Returns the parts that could not be read.
+
+    ``partial``: a run that was stopped or lost a process; whatever the parts hold is
+    kept (property ``complete`` says whether they lined up into whole samples)."""
     chunks, unreadable = [], []
     for part in parts:
         try:
@@ -419,14 +429,22 @@ def merge_parts(path: Path, recording_id: str, scenario: Any, parts: list[Path],
         except Exception:  # noqa: BLE001  a part cut short by a crash: keep the others
             unreadable.append(str(part))
     columns = _columns(chunks)
-    samples = _samples(columns, path)
-    truth = true_sigma(samples.gains)
-    rec = open_run(path, recording_id, scenario, truth, info, **extra)
+    try:
+        samples = _samples(columns, path)
+    except RecordingError:
+        if not partial:
+            raise
+        samples = None  # a run cut short: parts of different lengths, kept as they are
+    truth = true_sigma(samples.gains) if samples is not None else np.full((1, 1), np.nan)
+    rec = open_run(path, recording_id, scenario, truth, info, **extra,
+                   **({"complete": samples is not None} if partial else {}))
     static_world(rec, scenario)
-    rec.send_chunks([c for c in chunks if not _entity(c).startswith("/channel/raw/")])
-    if f"/{RAW_GAINS}" in columns:
-        _expand_channel(rec, columns, samples)
-    derived_columns(rec, scenario, samples.t, samples.x, samples.sigma, samples.p)
+    rec.send_chunks([c for c in chunks if samples is None
+                     or not _entity(c).startswith("/channel/raw/")])
+    if samples is not None:
+        if f"/{RAW_GAINS}" in columns:
+            _expand_channel(rec, columns, samples)
+        derived_columns(rec, scenario, samples.t, samples.x, samples.sigma, samples.p)
     rec.flush()
     rec.disconnect()
     return unreadable

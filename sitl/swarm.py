@@ -52,7 +52,10 @@ RESERVED_SYSIDS = {250: "the channel emulator", 255: "ground stations"}
 
 
 class SwarmError(ChaoslinkError):
-    """A swarm that cannot start or did not finish; the message names the part and the fix."""
+    """A swarm that cannot start or did not finish; the message names the part and the fix.
+    ``recording``: what was recorded before it stopped, merged (None if nothing)."""
+
+    recording: Path | None = None
 
 
 @dataclass(frozen=True)
@@ -292,7 +295,12 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
             "--stats", str(parts / "agent-{id}.json")], logs / f"agent-{first}.log"))
     started = time.monotonic()
     supervisor = _Supervisor(children, options.stall_timeout, progress)
-    supervisor.run()
+    try:
+        supervisor.run()
+    except SwarmError as exc:  # stopped, or a part died: keep what was recorded
+        exc.recording = _salvage(scenario, scenario_arg, overrides, out, recording_id,
+                                 options, time.monotonic() - started)
+        raise
     wall = time.monotonic() - started
     return _collect(scenario, scenario_arg, overrides, out, recording_id, options, the_plan,
                     children, wall)
@@ -457,6 +465,29 @@ def realtime_figures(agents: list[dict], channel: dict) -> dict:
             "overruns": sum(a["overruns"] for a in agents),
             "late_samples": channel.get("late_samples", 0),
             "held_periods": channel.get("held_periods", 0)}
+
+
+def _salvage(scenario, scenario_arg: str, overrides: dict, out: Path, recording_id: str,
+             options: Options, wall: float) -> Path | None:
+    """A run that did not finish: its parts merged as they are into one recording (the
+    property ``complete`` is false if they do not line up), parts and tlogs kept."""
+    from chaoslink import __version__
+    from chaoslink.recording import RunInfo, merge_parts
+    from chaoslink.scenario import source_text
+
+    parts = sorted((out / "parts").glob("*.rrd"))
+    if not parts:
+        return None
+    rrd = out / f"{scenario.name}.rrd"
+    clock = "realtime" if options.realtime else "lockstep"
+    try:
+        merge_parts(rrd, recording_id, scenario, parts,
+                    RunInfo(scenario.name, source_text(scenario_arg), overrides, clock,
+                            __version__, wall), partial=True, clock=clock,
+                    personality=options.personality, backend="swarm")
+    except Exception:  # noqa: BLE001  the parts stay where they are, the error is the run's
+        return None
+    return rrd
 
 
 def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_id: str,

@@ -232,8 +232,9 @@ def _start(tmp_path, *extra, processes=7):
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         kids = _children(process.pid)
-        if len(kids) == processes and (tmp_path / "parts" / "agent-4.rrd").exists():
-            time.sleep(3.0)  # running: past the handshake
+        tlog = tmp_path / "vehicle-4.tlog"
+        if len(kids) == processes and tlog.exists() and tlog.stat().st_size > 50_000:
+            time.sleep(1.0)  # flying: a few hundred periods logged already
             return process, _children(process.pid)
         time.sleep(0.2)
     process.kill()
@@ -244,9 +245,26 @@ def _name_of(pid: int) -> str:
     return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
 
 
+def _kept(out: Path, stderr: str) -> dict[int, int]:
+    """A run that was stopped: every tlog reads to its end with stock pymavlink, and the
+    parts are merged into one readable recording. Returns σ samples kept per agent."""
+    assert f"what was recorded until then: {out / 'static-five.rrd'}" in stderr
+    for i in range(5):
+        log = mavutil.mavlink_connection(str(out / f"vehicle-{i}.tlog"))
+        frames = 0
+        while log.recv_match() is not None:
+            frames += 1
+        log.close()
+        assert frames > 100
+    columns = _columns(RrdReader(str(out / "static-five.rrd")).stream().to_chunks())
+    return {i: len(_series(columns, f"/vehicles/{i}/sigma", out)[0]) for i in range(5)}
+
+
 @pytest.mark.parametrize("per_process, processes, name", [(1, 7, "agent 2"),
                                                           (2, 5, "agents 2-3")])
 def test_a_dead_child_stops_the_swarm_and_is_named(tmp_path, per_process, processes, name):
+    """SIGKILL to an agent: the others are stopped, the launcher names it, and what was
+    recorded is kept: the killed agent's last half second at most is lost."""
     process, kids = _start(tmp_path, "--agents-per-process", str(per_process),
                            processes=processes)
     victim = next(k for k in kids if "--id 2 " in _name_of(k))
@@ -255,6 +273,9 @@ def test_a_dead_child_stops_the_swarm_and_is_named(tmp_path, per_process, proces
     assert process.returncode == 1
     assert f"{name} (pid {victim}) exited with code -9" in stderr
     assert not any(_alive(k) for k in kids)
+    rows = _kept(tmp_path, stderr)
+    assert rows[2] > 50  # record every 0.1: 75 rows per second of this lockstep run
+    assert rows[2] >= max(rows.values()) - 120  # within ~1.5 s of those stopped cleanly
 
 
 def test_agents_sharing_a_process_fly_the_same_run(tmp_path):
@@ -289,6 +310,8 @@ def test_sigterm_and_ctrl_c_stop_every_child(tmp_path, signum):
     assert process.returncode == 128 + signum
     assert f"stopped by {signal.Signals(signum).name}" in stderr
     assert not any(_alive(k) for k in kids)
+    rows = _kept(tmp_path, stderr)
+    assert min(rows.values()) > 50 and max(rows.values()) - min(rows.values()) <= 2
 
 
 def test_realtime_swarm_follows_the_wall_clock_and_reports_its_deadlines(tmp_path):

@@ -25,9 +25,10 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path[:0] = [str(ROOT / "tests")]
+sys.path[:0] = [str(ROOT / "tests"), str(ROOT / "tools")]
 
 from bus import Bus  # noqa: E402
+from report import REPORT, write_section  # noqa: E402
 
 from chaoslink.agent import Agent  # noqa: E402
 from chaoslink.metrics import Samples, attractor_scale, group_error, summarize  # noqa: E402
@@ -120,7 +121,7 @@ def plot(results: dict, out: Path) -> None:
                                            ("sigma_error", "σ relative error (median)"),
                                            ("recall", "event recall"))):
             ax = axes[row][col]
-            ax.plot(levels, [r[key] for r in rows], "o-")
+            ax.plot(levels, [np.nan if r[key] is None else r[key] for r in rows], "o-")
             if key != "recall":
                 ax.axhline(GOAL, color="tab:red", lw=0.8, ls="--", label="2 % goal")
                 ax.set_yscale("log")
@@ -136,6 +137,11 @@ def plot(results: dict, out: Path) -> None:
     plt.close(fig)
 
 
+def _f(value, spec: str) -> str:
+    """A figure, or — where the run has none (no sync, no event detected)."""
+    return "—" if value is None else format(value, spec)
+
+
 def table(results: dict) -> list[str]:
     lines = []
     for kind, rows in results.items():
@@ -143,9 +149,9 @@ def table(results: dict) -> list[str]:
                   "| level | sync error | σ error | event recall | precision | sync time | "
                   "datagrams lost |", "|---|---|---|---|---|---|---|"]
         for level, r in rows:
-            sync_time = "—" if r["sync_time"] is None else f"{r['sync_time']:g}"
-            lines.append(f"| {level:g} | {r['sync_error']:.2e} | {r['sigma_error']:.2e} | "
-                         f"{r['recall']:.2f} | {r['precision']:.2f} | {sync_time} | "
+            lines.append(f"| {level:g} | {_f(r['sync_error'], '.2e')} | "
+                         f"{_f(r['sigma_error'], '.2e')} | {_f(r['recall'], '.2f')} | "
+                         f"{_f(r['precision'], '.2f')} | {_f(r['sync_time'], 'g')} | "
                          f"{100 * r['lost_fraction']:.1f} % |")
         lines.append("")
     return lines
@@ -153,7 +159,7 @@ def table(results: dict) -> list[str]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "RELIABILITY.md")
+    parser.add_argument("--out", type=Path, default=REPORT)
     parser.add_argument("--duration", type=float, default=130.0)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--quick", action="store_true", help="two levels per kind")
@@ -167,8 +173,9 @@ def main() -> int:
         for level, kwargs in levels:
             r = run(scenario, Faults(seed=args.seed, **kwargs), truth)
             results[kind].append((level, r))
-            print(f"{kind:>34} {level:>6g}: sync {r['sync_error']:.2e}  σ {r['sigma_error']:.2e}"
-                  f"  recall {r['recall']:.2f}  precision {r['precision']:.2f}", flush=True)
+            print(f"{kind:>34} {level:>6g}: sync {_f(r['sync_error'], '.2e')}  σ "
+                  f"{_f(r['sigma_error'], '.2e')}  recall {_f(r['recall'], '.2f')}  precision "
+                  f"{_f(r['precision'], '.2f')}", flush=True)
     wall = time.perf_counter() - started
     png = args.out.with_name("reliability-faults.png")
     png.parent.mkdir(parents=True, exist_ok=True)
@@ -180,29 +187,16 @@ def main() -> int:
                          f"{args.duration:g} time units each, {wall:.0f} s in all on this "
                          "machine).", "", *lines, f"![faults]({png.name})", ""])
     if goal is not None:
-        ok = goal["sync_error"] <= GOAL and goal["sigma_error"] <= GOAL
+        ok = goal["sigma_error"] is not None and goal["sync_error"] <= GOAL and \
+            goal["sigma_error"] <= GOAL
         section += (f"\nGoal (sync and σ within 2 % at 20 % loss and 20 ms jitter): "
-                    f"**{'met' if ok else 'not met'}** — sync error {goal['sync_error']:.2e}, "
-                    f"σ error {goal['sigma_error']:.2e}.\n")
+                    f"**{'met' if ok else 'not met'}** — sync error "
+                    f"{_f(goal['sync_error'], '.2e')}, σ error {_f(goal['sigma_error'], '.2e')}."
+                    "\n")
     write_section(args.out, "faults", section)
     print("\n".join(lines))
     print(f"wrote {args.out} and {png}")
     return 0
-
-
-def write_section(path: Path, name: str, body: str) -> None:
-    """Replace the report's ``name`` section (between its markers), or append it."""
-    begin, end = f"<!-- begin {name} -->", f"<!-- end {name} -->"
-    text = path.read_text(encoding="utf-8") if path.exists() else ""
-    block = f"{begin}\n{body}\n{end}"
-    if begin in text and end in text:
-        head, _, rest = text.partition(begin)
-        _, _, tail = rest.partition(end)
-        text = head + block + tail
-    else:
-        text = text.rstrip() + ("\n\n" if text else "") + block + "\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text, encoding="utf-8")
 
 
 if __name__ == "__main__":
