@@ -28,9 +28,9 @@ from .formation import Formation
 from .geometry import Obstacles
 from .motion import Leader, Motion, RangeSensor
 from .oscillators import OSCILLATORS, Oscillator, Rossler
+from .safety import Safety
 from .topology import Detector
 from .tracks import Ellipse, Tracks
-from .safety import Safety
 from .wire import Site
 
 SCHEMA_VERSION = 1
@@ -169,7 +169,7 @@ def _swarm_from_table(value: Any) -> Swarm:
     table = _table("swarm", value)
     unknown = set(table) - {"vehicles"}
     if unknown:
-        raise ScenarioError("unknown key", key=sorted(unknown)[0], fix="known keys here: vehicles")
+        raise ScenarioError("unknown key", key=min(unknown), fix="known keys here: vehicles")
     entries = table.get("vehicles", [])
     if not isinstance(entries, list):
         raise ScenarioError("must be a list, one entry per vehicle", key="vehicles",

@@ -753,7 +753,8 @@ class Plant:
 def _bad_params(cmd) -> str | None:
     """Why a COMMAND_LONG's parameters make no sense for its command, or None."""
     c = cmd.command
-    whole = lambda v: math.isfinite(v) and v == int(v) and 0 <= v < 2**32  # noqa: E731
+    def whole(v: float) -> bool:
+        return math.isfinite(v) and v == int(v) and 0 <= v < 2**32
     if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and cmd.param1 not in (0.0, 1.0):
         return f"param1 {cmd.param1!r} is neither 0 (disarm) nor 1 (arm)"
     if c == mavlink.MAV_CMD_DO_SET_MODE and not all(map(whole, (cmd.param1, cmd.param2,
@@ -788,8 +789,13 @@ def _cm(value: float) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     from chaoslink.recording import PlantPart
-    from chaoslink.transport import UdpTransport, add_signing_arguments, parse, serve_process, \
-        signing_key
+    from chaoslink.transport import (
+        UdpTransport,
+        add_signing_arguments,
+        parse,
+        serve_process,
+        signing_key,
+    )
 
     parser = argparse.ArgumentParser(prog="chaoslink plant", description="chaoslink SITL plant")
     parser.add_argument("--scenario", required=True)

@@ -52,7 +52,8 @@ _frame = pr.Endpoint(3, 191).encode(pr.chaos_tx(2, 1.25, 0.5, 3.0))
 @settings(max_examples=300, deadline=None)
 @given(st.integers(0, len(_frame) - 1), st.integers(1, 255))
 def test_a_changed_byte_never_gets_through_a_signed_link(position, flip):
-    clock = lambda: 1.8e9  # noqa: E731
+    def clock():
+        return 1.8e9
     sender = pr.Endpoint(3, 191, signing=pr.Signing(bytes(32), 1, clock))
     receiver = pr.Endpoint(250, 1, signing=pr.Signing(bytes(32), 0, clock))
     frame = bytearray(sender.encode(pr.chaos_tx(2, 1.25, 0.5, 3.0)))

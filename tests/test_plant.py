@@ -8,8 +8,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from chaoslink import load
 from chaoslink.protocol import Endpoint
-from chaoslink.vehicle import ARDUPILOT_ROVER, ARMED, PX4, VELOCITY_ONLY, adapter_for
 from chaoslink.simulate import prepare
+from chaoslink.vehicle import ARDUPILOT_ROVER, ARMED, PX4, VELOCITY_ONLY, adapter_for
 from sitl.plant import Plant
 
 ACCEPTED, DENIED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED

@@ -67,7 +67,7 @@ def _back_within(t, error, limit=0.02, window=20):
 def test_a_killed_agent_restarted_rejoins_and_its_sigma_is_back_within_2_percent():
     scenario = load_scenario("static-five", {"duration": 200.0, "coupling": "sampled",
                                              "exchange_period": 0.05, "record_interval": 0.5})
-    bus, plant, medium, agents = _wire(scenario)
+    bus, _, _, agents = _wire(scenario)
     bus.run(lambda: False, max_time=60.0, step=0.01)
     before = [a.tick for a in agents]
     bus.services["agent2"] = Dead()  # SIGKILL: no farewell, its vehicle's timeout holds it
@@ -95,7 +95,7 @@ def test_a_restarted_emulator_takes_up_the_agents_period_and_they_fly_again():
     once r is back from the new emulator, which joins at the agents' period."""
     scenario = load_scenario("five-robots", {"duration": 80.0, "coupling": "sampled",
                                              "exchange_period": 0.05, "record_interval": 0.5})
-    bus, plant, medium, agents = _wire(scenario)
+    bus, plant, _, agents = _wire(scenario)
     bus.run(lambda: False, max_time=30.0, step=0.01)
     bus.services["medium"] = Dead()
     bus.run(lambda: False, max_time=40.0, step=0.01)

@@ -27,15 +27,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT / "tests"), str(ROOT / "tools")]
 
-from bus import Bus  # noqa: E402
-from report import REPORT, write_section  # noqa: E402
+from bus import Bus
+from report import REPORT, write_section
 
-from chaoslink.agent import Agent  # noqa: E402
-from chaoslink.metrics import Samples, attractor_scale, group_error, summarize  # noqa: E402
-from chaoslink.scenario import loads, with_overrides  # noqa: E402
-from chaoslink.simulate import simulate  # noqa: E402
-from sitl.medium import Faults, Medium  # noqa: E402
-from sitl.plant import Plant  # noqa: E402
+from chaoslink.agent import Agent
+from chaoslink.metrics import Samples, attractor_scale, group_error, summarize
+from chaoslink.scenario import loads, with_overrides
+from chaoslink.simulate import simulate
+from sitl.medium import Faults, Medium
+from sitl.plant import Plant
 
 WALL = ("vertices = [[174.293, 175.707], [175.707, 174.293], [455.707, 454.293], "
         "[454.293, 455.707]]")

@@ -34,16 +34,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT / "tests"), str(ROOT / "tools")]
 
-from bus import Bus  # noqa: E402
-from report import REPORT, write_section  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from bus import Bus
+from pymavlink.dialects.v20 import common as mavlink
+from report import REPORT, write_section
 
-from chaoslink.agent import Agent  # noqa: E402
-from chaoslink.protocol import FLOATS, ChaosArray, Endpoint  # noqa: E402
-from chaoslink.runs import load_scenario  # noqa: E402
-from chaoslink.simulate import simulate  # noqa: E402
-from sitl.medium import Medium  # noqa: E402
-from sitl.plant import Plant  # noqa: E402
+from chaoslink.agent import Agent
+from chaoslink.protocol import FLOATS, ChaosArray, Endpoint
+from chaoslink.runs import load_scenario
+from chaoslink.simulate import simulate
+from sitl.medium import Medium
+from sitl.plant import Plant
 
 KINDS = ("random", "truncated", "oversized", "bad_crc", "unknown_id", "mavlink1", "bad_values")
 BAD = (math.nan, math.inf, -math.inf, 1e38, -1e38)
@@ -257,7 +257,7 @@ def run(datagrams: int, seed: int, duration: float) -> dict:
             before = counted(service)
             try:
                 out = service.on_datagram(link, data, STRANGER, bus.now)
-            except Exception as exc:  # noqa: BLE001  the finding this tool exists for
+            except Exception as exc:
                 errors.append(f"{name} {link} {what}: {type(exc).__name__}: {exc} "
                               f"({data[:24].hex()}…)")
                 continue
