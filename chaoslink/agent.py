@@ -156,6 +156,9 @@ class Agent:
         self.holds = 0
         self.released = False  # out of the follow mode, not by us (pilot, failsafe)
         self.joined_at: int | None = None  # real time: the period a restarted agent joined
+        self.last_telemetry_wall: float | None = None  # real time: the vehicle link's watch
+        self.vehicle_lost = False
+        self.vehicle_losses = 0
         self.mode_losses = 0
         self.next_resume = 0.0
         self.guard = Guard(scenario.safety, scale=self.site.scale,
@@ -292,6 +295,7 @@ class Agent:
             velocity = site.from_en(np.array([[message.vy, message.vx]]))
             self.last_local = (int(message.time_boot_ms), local[0], velocity[0])
             self.height, self.climb_rate = -float(message.z), -float(message.vz)
+            self.last_telemetry_wall = now
             if self.origin is not None and self.origin.any():
                 local = local + self.origin
             self.telemetry[tick] = ex.Telemetry(local, velocity)
@@ -701,7 +705,24 @@ class Agent:
                 return [self._command(mavlink.MAV_CMD_DO_SET_MODE, *self.adapter.set_mode())]
         return []
 
+    def _vehicle_watch(self, now: float) -> None:
+        """Real time: no telemetry for link_timeout s means the vehicle link is lost. The
+        setpoints sent meanwhile are zero (nothing flown on a stale position, should the
+        link come back before the autopilot's own failsafe has held the vehicle)."""
+        if self.last_telemetry_wall is None or self.state != "flying":
+            return
+        lost = now - self.last_telemetry_wall > self.link_timeout
+        if lost and not self.vehicle_lost:
+            self.vehicle_lost, self.vehicle_losses = True, self.vehicle_losses + 1
+            log.warning("agent %d: no telemetry from vehicle %d for %.1f s: the vehicle link "
+                        "is lost (its autopilot's failsafe holds it)", self.i, self.sysid,
+                        now - self.last_telemetry_wall)
+        elif self.vehicle_lost and not lost:
+            self.vehicle_lost = False
+            log.info("agent %d: vehicle %d's telemetry is back", self.i, self.sysid)
+
     def _realtime(self, now: float):
+        self._vehicle_watch(now)
         out = self._link_watch(now)
         while self.state == "flying" and self.started_wall is not None and \
                 now >= self._wall_of(self.tick):
@@ -728,7 +749,8 @@ class Agent:
         return {"periods": self.tick, "missed": self.missed, "overruns": self.overruns,
                 "replies": len(lat), "latency_s": lat.round(7).tolist(),
                 "safety": dict(self.guard.counts) if self.guard is not None else {},
-                "holds": self.holds, "mode_losses": self.mode_losses}
+                "holds": self.holds, "mode_losses": self.mode_losses,
+                "vehicle_link_losses": self.vehicle_losses}
 
     def _period(self, k: int, telem: ex.Telemetry, ranges, signal, now: float | None = None):
         """Command, integrate, record, transmit: one exchange period from t_k (real time)."""
@@ -746,8 +768,8 @@ class Agent:
                          self.setup.kind == "tracks" else slice(None))
         if self.guard is not None:
             cmd = self._guarded(cmd, telem)
-        if self.held:  # the chaos link is lost: the vehicle holds (see _link_watch)
-            cmd = ex.Command(np.zeros((1, 2)))
+        if self.held or self.vehicle_lost:  # a link is lost: the vehicle holds
+            cmd = ex.Command(np.zeros((1, 2)))  # (_link_watch, _vehicle_watch)
         setpoint = self._setpoint(cmd.accel, round((t + self.period) * 1e3), cmd)
         self.last_setpoint = setpoint[1]
         _prune(self.telemetry, k)

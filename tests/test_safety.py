@@ -256,3 +256,31 @@ def test_a_vehicle_that_leaves_offboard_is_not_taken_back():
     assert plant.vehicles[0].mode == agents[0].adapter.hold_mode
     assert {v.mode for v in plant.vehicles[1:]} == {agents[0].adapter.follow_mode}
     assert set_modes and max(set_modes) < 6.0  # none after the loss
+
+
+def test_a_lost_vehicle_link_is_noticed_and_nothing_is_flown_on_a_stale_position():
+    """Real time, virtual clock: agent 0 hears nothing from its vehicle from 6 s to 10 s.
+    It notices after link_timeout (2 s), sends only zero setpoints while it is lost, and
+    flies on when the telemetry is back; the autopilot's own timeout holds the vehicle."""
+    from bus import Bus
+
+    scenario = load_scenario("five-robots", {"duration": 14.0, "coupling": "sampled",
+                                             "exchange_period": 0.05, "record_interval": 0.5})
+    bus, codec, setpoints = Bus(), ardupilotmega.MAVLink(None), []
+
+    def cut(src, dst, data):
+        if src == ("agent0", "vehicle"):
+            m = codec.decode(bytearray(data))
+            if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and m.time_boot_ms > 0:
+                setpoints.append((bus.now, m.afx, m.afy))
+        return not (src[0] == "plant" and dst[0] == "agent0" and 6.0 <= bus.now < 10.0)
+
+    _, _, _, agents = _swarm(scenario, "ardupilot", tap=cut, bus=bus, lockstep=False,
+                             max_time=60.0, step=0.01)
+    assert all(a.done() for a in agents)
+    assert [a.vehicle_losses for a in agents] == [1, 0, 0, 0, 0]
+    during = [(ax, ay) for t, ax, ay in setpoints if 8.1 <= t < 10.0]
+    before = [(ax, ay) for t, ax, ay in setpoints if 3.0 <= t < 6.0]
+    assert during and all(a == (0.0, 0.0) for a in during)
+    assert any(a != (0.0, 0.0) for a in before)
+    assert not agents[0].vehicle_lost  # back
