@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from array import array
 import logging
 import math
 import struct
@@ -71,6 +72,7 @@ from .errors import SimulationError
 from .estimator import sigma as sigma_of
 from .motion import ray_directions, repulsion
 from .protocol import (
+    CHAOS_LIMIT,
     PROBE,
     RX,
     Endpoint,
@@ -131,7 +133,7 @@ class Agent:
     def __init__(self, scenario, index: int, *, lockstep: bool = True, time_scale: float = 1.0,
                  adapter: Adapter | None = None, tlog=None, part=None,
                  dry_run: bool = False, preflight_timeout: float = 30.0,
-                 key: bytes | None = None, clock=None) -> None:
+                 key: bytes | None = None, clock=None, keep_samples: bool = True) -> None:
         self.sc, self.i = scenario, index
         self.setup = prepare(scenario)
         init = self.setup.initial
@@ -201,11 +203,12 @@ class Agent:
         self.prestream_until: float | None = None
         self.started_wall: float | None = None
         self.sent_at: dict[int, float] = {}   # real time: tick → when our sample left
-        self.latency: list[float] = []        # s from our sample out to r back, per period
+        self.latency = array("f")             # s from our sample out to r back, per period
         self.missed = 0                       # periods whose r was not in when due
         self.overruns = 0                     # periods computed later than one period late
         self.grace = 0.5 * self.period / time_scale  # s a period waits for its r
         self.samples = Samples()
+        self.keep_samples = keep_samples  # a process writes them to its part instead
         K.warm(self.setup, plant=False)
         self.detector = EventDetector(index, scenario.detector, scenario.record_interval)
         self.tlog = tlog
@@ -745,7 +748,7 @@ class Agent:
     def stats(self) -> dict:
         """Real-time figures of this agent's chaos link (lockstep: none), and how often
         the safety limits acted."""
-        lat = np.array(self.latency)
+        lat = np.array(self.latency, dtype=np.float64)
         return {"periods": self.tick, "missed": self.missed, "overruns": self.overruns,
                 "replies": len(lat), "latency_s": lat.round(7).tolist(),
                 "safety": dict(self.guard.counts) if self.guard is not None else {},
@@ -801,12 +804,14 @@ class Agent:
             return self.farewell()
         K.chaos_steps(self.prm, self.x, self.m, self.n, r_held, self.k_ex)
         if not (np.all(np.isfinite(self.x)) and np.all(np.isfinite(self.m))
-                and np.all(np.isfinite(self.n))):  # as chaoslink simulate stops: by name
+                and np.all(np.isfinite(self.n))) or np.abs(self.x).max() > CHAOS_LIMIT:
+            # as chaoslink simulate stops: by name (beyond CHAOS_LIMIT no link carries it:
+            # it would go on as dropped "bad values", a diverged run in disguise)
             t = (k + 1) * self.period
             raise SimulationError(f"the oscillator or estimator of agent {self.i} became "
-                                  f"non-finite by t = {t:g} (r = {r:g} held over the period; "
-                                  "a coupling too strong for the exchange period?)",
-                                  t=t, agent=self.i)
+                                  f"non-finite by t = {t:g} (or beyond {CHAOS_LIMIT:g}; "
+                                  f"r = {r:g} held over the period: a coupling too strong "
+                                  "for the exchange period?)", t=t, agent=self.i)
         self.tick = k + 1
         return [self._tx(self.tick, now)]
 
@@ -815,12 +820,13 @@ class Agent:
         h = float(self.x[0, 0])
         rho = 0.0 if r[0] == 0.0 else h / float(r[0])
         s = self.samples
-        s.t.append(t)
-        s.x.append(self.x[0].copy())
-        s.sigma.append(sigma)
-        s.rho.append(rho)
         events = self.detector.push(float(np.rint(t * 1e9) / 1e9), sigma, rho)
-        s.events.extend(events)
+        if self.keep_samples:  # in memory (tests, tools); a process keeps no history
+            s.t.append(t)
+            s.x.append(self.x[0].copy())
+            s.sigma.append(sigma)
+            s.rho.append(rho)
+            s.events.extend(events)
         if self.part is not None:
             self.part.add(t, self.x[0].copy(), sigma, rho)
             if events:
@@ -960,7 +966,7 @@ def main(argv: list[str] | None = None) -> int:
                                 time_scale=args.time_scale, adapter=adapter, tlog=tlog,
                                 part=part, dry_run=args.dry_run,
                                 preflight_timeout=args.preflight_timeout, key=key,
-                                clock=time.time))
+                                clock=time.time, keep_samples=False))
             prefix = f"{index}:" if several else ""  # one agent: its own links, no group
             transports[f"{prefix}vehicle"] = open_transport(vehicle)
             transports[f"{prefix}medium"] = open_transport(args.medium)

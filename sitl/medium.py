@@ -35,7 +35,9 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from chaoslink import exchange as ex
+from chaoslink.errors import SimulationError
 from chaoslink.protocol import (
+    CHAOS_LIMIT,
     PROBE,
     TX,
     Endpoint,
@@ -315,6 +317,8 @@ class Medium:
             out.extend(self._exchange(k, p, h, sigma))
             for i in range(self.count):
                 self.h.pop((i, k - WINDOW), None)
+            for old in [t for t in self.samples_in if t <= k - WINDOW]:
+                del self.samples_in[old]  # (a soak found it growing: one entry a period)
             self.tick = k + 1
             if self.tick > self.ticks_total:
                 self.finished, self.finished_at = True, self.now
@@ -338,6 +342,13 @@ class Medium:
             base = self.setup.base_gains
             a = base if beta is None else base * np.maximum(1.0 + beta, 0.0)
             r = ex.f32(a @ h_used)
+        bad = np.flatnonzero(~np.isfinite(r) | (np.abs(r) > CHAOS_LIMIT))
+        if bad.size:  # as chaoslink simulate stops: by name, not as drops at every agent
+            i = int(bad[0])
+            raise SimulationError(f"the channel gave agent {i} r = {r[i]:g} at t = {t:g}, "
+                                  f"beyond {CHAOS_LIMIT:g} (vehicles almost on top of each "
+                                  "other for the path loss d^-tau? diverging oscillators?)",
+                                  t=t, agent=i)
         relay = ex.medium_relay(p, sigma) if (self.setup.kind == "formation"
                                              or sc.identification is not None) else None
         out = []
@@ -493,6 +504,9 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         serve_process(medium, transports, on_wake=progress if args.progress else None)
+    except SimulationError as exc:
+        log.error("%s", exc)
+        return 5
     finally:
         if recorder is not None:
             recorder.close()

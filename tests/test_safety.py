@@ -83,12 +83,14 @@ def test_agents_keep_the_swarm_inside_the_fence_and_under_the_speed_limit():
 
 def test_an_agent_whose_oscillator_diverges_stops_by_name_not_in_silence():
     """A fence that squeezes five-robots against it brings robots close: strong coupling,
-    held over 0.05, blows the oscillators up. The agent says so (as simulate does), rather
-    than sending NaN that the medium drops forever."""
+    held over 0.05, blows the oscillators up. The swarm says so (as simulate does) — the
+    emulator when r leaves what a link may carry, or an agent whose state did — rather than
+    going on with values every receiver drops."""
     base = load_scenario("five-robots", {"duration": 150.0, "coupling": "sampled",
                                          "exchange_period": 0.05, "record_interval": 0.5})
     scenario = dataclasses.replace(base, safety=Safety(fence=(-50.0, -50.0, 60.0, 250.0)))
-    with pytest.raises(SimulationError, match=r"agent \d became non-finite by t = "):
+    with pytest.raises(SimulationError, match=r"agent \d became non-finite by t = |"
+                       r"the channel gave agent \d r = .* at t = "):
         _swarm(scenario, "ardupilot", max_time=1e4)
 
 

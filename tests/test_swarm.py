@@ -394,11 +394,8 @@ def test_a_hybrid_swarm_flies_sitl_and_external_vehicles_on_one_channel(tmp_path
     assert samples.p.shape[1] == 5 and np.all(np.isfinite(samples.p))
     moved = np.hypot(*(samples.p[-1] - samples.p[0]).T)
     assert np.all(moved > 50.0)  # all five followed the leader, external ones too
-    truth = build_summary(simulate(load_scenario(str(scenario), {**overrides,
-                                                                  "duration": 130.0})))
-    expected = [(e["agent"], e["kind"], e["t"]) for e in truth["events"]]
-    got = [(e["agent"], e["kind"], e["t"]) for e in s["events"]]
-    found = [e for e in expected if any(g[:2] == e[:2] and abs(g[2] - e[2]) < 10.0
-                                        for g in got)]
-    assert len(expected) >= 4 and len(found) >= len(expected) - 1, (expected, got)
-    assert s["event_precision"] >= 0.8
+    # the split, against this run's own true links (a real-time run flies its own path:
+    # which agent loses which link, and when, is not the in-process run's to the second)
+    lost = [e for e in s["events"] if e["kind"] == "lost" and 80.0 <= e["t"] <= 115.0]
+    assert len({e["agent"] for e in lost}) >= 4, s["events"]
+    assert s["event_recall"] >= 0.8 and s["event_precision"] >= 0.8
