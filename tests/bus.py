@@ -24,6 +24,17 @@ class Bus:
     def add(self, name: str, service: object) -> None:
         self.services[name] = service
 
+    def swarm(self, plant, medium, agents) -> None:
+        """A swarm's services and links as the launcher wires them over UDP: agent i to
+        vehicle i and to the medium, the medium to every vehicle."""
+        self.add("plant", plant)
+        self.add("medium", medium)
+        for i, agent in enumerate(agents):
+            self.add(f"agent{i}", agent)
+            self.connect((f"agent{i}", "vehicle"), ("plant", f"vehicle-{i}"))
+            self.connect((f"agent{i}", "medium"), ("medium", "agents"))
+            self.connect(("medium", f"vehicle-{i}"), ("plant", f"vehicle-{i}"))
+
     def connect(self, src: tuple[str, str], dst: tuple[str, str]) -> None:
         """``src`` (service, link) sends to ``dst`` like a ``udpout`` link."""
         self.targets[src] = dst

@@ -36,13 +36,7 @@ def _wire(scenario):
     plant, medium = Plant(scenario, lockstep=False, clock_start=0.0), Medium(scenario,
                                                                              lockstep=False)
     agents = [Agent(scenario, i, lockstep=False) for i in range(scenario.n_agents)]
-    bus.add("plant", plant)
-    bus.add("medium", medium)
-    for i, agent in enumerate(agents):
-        bus.add(f"agent{i}", agent)
-        bus.connect((f"agent{i}", "vehicle"), ("plant", f"vehicle-{i}"))
-        bus.connect((f"agent{i}", "medium"), ("medium", "agents"))
-        bus.connect(("medium", f"vehicle-{i}"), ("plant", f"vehicle-{i}"))
+    bus.swarm(plant, medium, agents)
     return bus, plant, medium, agents
 
 

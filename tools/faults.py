@@ -60,13 +60,7 @@ def run(scenario, faults: Faults, truth) -> dict:
     bus = Bus()
     plant, medium = Plant(scenario, clock_start=0.0), Medium(scenario, faults=faults)
     agents = [Agent(scenario, i) for i in range(scenario.n_agents)]
-    bus.add("plant", plant)
-    bus.add("medium", medium)
-    for i, agent in enumerate(agents):
-        bus.add(f"agent{i}", agent)
-        bus.connect((f"agent{i}", "vehicle"), ("plant", f"vehicle-{i}"))
-        bus.connect((f"agent{i}", "medium"), ("medium", "agents"))
-        bus.connect(("medium", f"vehicle-{i}"), ("plant", f"vehicle-{i}"))
+    bus.swarm(plant, medium, agents)
     bus.run(lambda: all(a.done() for a in agents) and medium.finished, max_time=1e6)
     x = np.array([a.samples.x for a in agents]).transpose(1, 0, 2)
     sigma = np.array([a.samples.sigma for a in agents]).T

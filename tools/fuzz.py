@@ -178,14 +178,8 @@ def kind_of(name: str) -> str:
 def _wire(scenario, bus: Bus):
     plant, medium = Plant(scenario, clock_start=0.0), Medium(scenario)
     agents = [Agent(scenario, i) for i in range(scenario.n_agents)]
-    bus.add("plant", plant)
-    bus.add("medium", medium)
+    bus.swarm(plant, medium, agents)
     bus.add(STRANGER[0], Sink())
-    for i, agent in enumerate(agents):
-        bus.add(f"agent{i}", agent)
-        bus.connect((f"agent{i}", "vehicle"), ("plant", f"vehicle-{i}"))
-        bus.connect((f"agent{i}", "medium"), ("medium", "agents"))
-        bus.connect(("medium", f"vehicle-{i}"), ("plant", f"vehicle-{i}"))
     return plant, medium, agents
 
 
