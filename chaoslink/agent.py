@@ -196,8 +196,10 @@ class Agent:
         self.scans: dict[int, np.ndarray] = {}
         self.signal: dict[int, tuple[float, ex.Relay | None]] = {}
         self.push = np.zeros((1, 2))
-        self.last_setpoint: bytes | None = None
-        self.last_tx: bytes | None = None
+        # what a resend repeats: the message, encoded anew (a signed link drops a repeated
+        # frame as a replay: its timestamp was already seen)
+        self.last_setpoint: mavlink.MAVLink_message | None = None
+        self.last_tx: mavlink.MAVLink_message | None = None
         self.next_retry = 0.0
         self.next_keepalive = 0.0
         self.prestream_until: float | None = None
@@ -553,13 +555,14 @@ class Agent:
             return [self._setpoint(np.zeros((1, 2)), 0),
                     self._command(mavlink.MAV_CMD_DO_SET_MODE, *self.adapter.set_mode())]
         if self.state == "flying" and not self.lockstep and self.started_wall is None:
-            return [("medium", self.last_tx, None)]  # the first sample, until r_0 is back
+            return [("medium", self.medium_link.encode(self.last_tx), None)]  # the first
+            # sample, until r_0 is back
         if self.state == "flying" and self.lockstep:
             out = []
             if self.last_tx is not None and self.tick not in self.signal:
-                out.append(("medium", self.last_tx, None))
+                out.append(("medium", self.medium_link.encode(self.last_tx), None))
             if self.last_setpoint is not None:
-                out.append(("vehicle", self.last_setpoint, None))
+                out.append(("vehicle", self.vehicle_link.encode(self.last_setpoint), None))
             k = self.motion_tick
             if k < self.ticks_total and k not in self.telemetry:
                 out.append(self._command(mavlink.MAV_CMD_REQUEST_MESSAGE,
@@ -577,6 +580,10 @@ class Agent:
         return ("vehicle", self.vehicle_link.encode(message), None)
 
     def _setpoint(self, accel: np.ndarray, t_ms: int, cmd: ex.Command | None = None):
+        return ("vehicle", self.vehicle_link.encode(self._setpoint_message(accel, t_ms, cmd)),
+                None)
+
+    def _setpoint_message(self, accel: np.ndarray, t_ms: int, cmd: ex.Command | None = None):
         site = self.site  # workspace (y, z) → NED (north, east) metres of the site's frame
         if cmd is not None and cmd.position is not None:
             p, v = site.to_en(cmd.position[0] - self.origin[0]), site.to_en(cmd.velocity[0])
@@ -589,7 +596,7 @@ class Agent:
             message = mavlink.MAVLink_set_position_target_local_ned_message(
                 t_ms, self.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, ACCEL_ONLY, 0.0, 0.0, 0.0,
                 0.0, 0.0, 0.0, float(a[1]), float(a[0]), self._hold_altitude(), 0.0, 0.0)
-        return ("vehicle", self.vehicle_link.encode(message), None)
+        return message
 
     def _hold_altitude(self) -> float:
         """The vertical (down) acceleration that holds a hovering vehicle at the site's
@@ -648,9 +655,8 @@ class Agent:
             self.sent_at[tick] = now
             self.sent_at.pop(tick - 64, None)  # never answered: no longer waited for
         h, sigma = ex.transmit(self.x, self.m, self.n, self.sc)
-        self.last_tx = self.medium_link.encode(chaos_tx(self.i, tick * self.period, h[0],
-                                                        sigma[0]))
-        return ("medium", self.last_tx, None)
+        self.last_tx = chaos_tx(self.i, tick * self.period, h[0], sigma[0])
+        return ("medium", self.medium_link.encode(self.last_tx), None)
 
     # ------------------------------------------------------------------ one period
 
@@ -773,8 +779,9 @@ class Agent:
             cmd = self._guarded(cmd, telem)
         if self.held or self.vehicle_lost:  # a link is lost: the vehicle holds
             cmd = ex.Command(np.zeros((1, 2)))  # (_link_watch, _vehicle_watch)
-        setpoint = self._setpoint(cmd.accel, round((t + self.period) * 1e3), cmd)
-        self.last_setpoint = setpoint[1]
+        self.last_setpoint = self._setpoint_message(cmd.accel, round((t + self.period) * 1e3),
+                                                    cmd)
+        setpoint = ("vehicle", self.vehicle_link.encode(self.last_setpoint), None)
         _prune(self.telemetry, k)
         _prune(self.scans, k)
         return setpoint

@@ -131,7 +131,7 @@ class Medium:
         self.finished = False
         self.finished_at: float | None = None
         self.now = 0.0  # the service clock, as last passed in
-        self.replies: dict[int, dict[int, bytes]] = {}
+        self.replies: dict[int, dict[int, object]] = {}  # agent → tick → CL_RX message
         self.samples_in: dict[int, int] = {}   # tick → agents' samples received
         self.fixes_in: dict[int, int] = {}     # tick → vehicles' fixes received
         self.first_arrival: dict[int, float] = {}  # real time: tick → first sample's arrival
@@ -216,7 +216,10 @@ class Medium:
         if key in self.h or (self.lockstep and tick < self.tick) or tick < self.tick - WINDOW:
             self.stats[agent].uplink_duplicates += 1  # a repeat, or older than we keep
             if tick < self.tick and tick in self.sent_for(agent):
-                return [("agents", self.sent_for(agent)[tick], peer)]  # our reply was lost
+                # our reply was lost: sent again, encoded anew (a signed link drops a
+                # repeated frame as a replay)
+                return [("agents", self.agents_endpoint.encode(self.sent_for(agent)[tick]),
+                         peer)]
             return []
         self.stats[agent].uplink_received += 1
         if not self.lockstep:
@@ -229,7 +232,7 @@ class Medium:
         return []
 
     def sent_for(self, agent: int) -> dict:
-        """The CL_RX datagrams sent to ``agent`` for recent periods (for resending)."""
+        """The CL_RX messages sent to ``agent`` for recent periods (for resending)."""
         return self.replies.setdefault(agent, {})
 
     def _from_vehicle(self, index: int, message) -> None:
@@ -361,7 +364,7 @@ class Medium:
             message = chaos_rx(i, t, value, None if relay is None else relay.sigma,
                                None if relay is None else relay.bearings[i])
             data = self.agents_endpoint.encode(message)
-            self.sent_for(i)[tick] = data
+            self.sent_for(i)[tick] = message
             self.sent_for(i).pop(tick - WINDOW, None)
             self.stats[i].downlink_sent += 1
             out.append(("agents", data, self.agent_peer.get(i)))

@@ -223,3 +223,40 @@ def test_a_signed_swarm_of_real_processes_runs_and_signs_every_vehicle_frame(tmp
     log.close()
     assert frames > 200 and log.mav.signing.badsig_count == 0
     assert log.mav.signing.goodsig_count == frames
+
+
+def test_resends_on_a_signed_lossy_link_are_new_frames_not_replays():
+    """Lockstep resends what was lost: an agent its sample and setpoint, the emulator its
+    reply. On a signed link a resent frame must be encoded anew (new timestamp): the same
+    bytes again are a replay, dropped by the receiver (and a resend after a later frame
+    could never pass). One datagram in seven lost, the run is still the in-process one and
+    nobody counts a replay."""
+    import numpy as np
+    from test_services import _swarm
+
+    from chaoslink.runs import load_scenario
+    from chaoslink.simulate import simulate
+
+    scenario = load_scenario("static-five", {"duration": 3.0, "coupling": "sampled",
+                                             "exchange_period": 0.05, "record_interval": 0.5})
+    seen = {"lost": 0}
+
+    def lossy(src, dst, data):
+        seen[src, dst] = seen.get((src, dst), 0) + 1
+        if seen[src, dst] % 7 == 3 and "plant" not in src[0]:  # agents' and emulator's sends
+            seen["lost"] += 1
+            return False
+        return True
+
+    _, plant, medium, agents = _swarm(scenario, "px4", tap=lossy, key=KEY)
+    assert medium.finished and all(a.done() for a in agents)
+    trace = simulate(scenario)
+    x = np.array([a.samples.x for a in agents]).transpose(1, 0, 2)
+    assert np.array_equal(x, trace.x)
+    endpoints = [medium.agents_endpoint, *medium.vehicle_endpoints,
+                 *(v.endpoint for v in plant.vehicles),
+                 *(e for a in agents for e in (a.medium_link, a.vehicle_link))]
+    assert seen["lost"] > 100
+    assert sum(medium.stats[i].uplink_duplicates for i in range(5)) > 0  # resends happened
+    assert not any(e.drops.get("replayed") for e in endpoints), \
+        [dict(e.drops) for e in endpoints]
