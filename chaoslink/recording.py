@@ -31,6 +31,7 @@ from __future__ import annotations
 import json
 import time
 import uuid
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -265,6 +266,16 @@ _events = event_columns
 # --------------------------------------------------------------------------- swarm parts
 
 
+def free_path(path: Path) -> Path:
+    """``path``, or if it exists ``NAME.1.rrd``, ``NAME.2.rrd``…: a restarted process
+    writes a new part next to the one its predecessor left (never over it)."""
+    candidate, n = path, 0
+    while candidate.exists():
+        n += 1
+        candidate = path.with_name(f"{path.stem}.{n}{path.suffix}")
+    return candidate
+
+
 class Part:
     """One process's share of a swarm run: its own ``.rrd`` under the run's recording id.
 
@@ -279,7 +290,7 @@ class Part:
 
     def __init__(self, path: str | Path, recording_id: str, *, batch: int = 50,
                  max_age: float = 0.5) -> None:
-        self.path, self.batch, self.max_age = Path(path), batch, max_age
+        self.path, self.batch, self.max_age = free_path(Path(path)), batch, max_age
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id,
                                       send_properties=False)
         self.rec.save(str(self.path))
@@ -413,24 +424,33 @@ class AgentPart(Part):
 
 
 def merge_parts(path: Path, recording_id: str, scenario: Any, parts: list[Path],
-                info: RunInfo, *, partial: bool = False, **extra: Any) -> list[str]:
+                info: RunInfo, *, partial: bool = False, gaps: bool = False,
+                **extra: Any) -> list[str]:
     """The run's recording from its parts: properties, blueprint, static world, every
     part's chunks and the derived columns. Returns the parts that could not be read.
 
     ``partial``: a run that was stopped or lost a process; whatever the parts hold is
-    kept (property ``complete`` says whether they lined up into whole samples)."""
+    kept (property ``complete`` says whether they lined up into whole samples).
+
+    ``gaps``: a run in which processes were restarted. A restarted agent has no samples
+    for the time it was down; the derived columns and the summary then use the sample
+    times every vehicle has, and property ``gaps`` lists each vehicle's missing spans."""
     chunks, unreadable = [], []
     for part in parts:
         try:
-            reader = RrdReader(str(part))
+            with warnings.catch_warnings():  # a part whose process was killed has no footer:
+                warnings.filterwarnings("ignore", "RRD file has no footer")  # read in full
+                reader = RrdReader(str(part))
             stores = [s for s in reader.recordings() if s.recording_id == recording_id]
             if stores:
                 chunks.extend(reader.stream(store=stores[0]).to_chunks())
         except Exception:  # noqa: BLE001  a part cut short by a crash: keep the others
             unreadable.append(str(part))
     columns = _columns(chunks)
+    if gaps:
+        extra["gaps"] = json.dumps(recorded_gaps(columns))
     try:
-        samples = _samples(columns, path)
+        samples = _samples(columns, path, gaps=gaps)
     except RecordingError:
         if not partial:
             raise
@@ -479,7 +499,8 @@ def read(path: Path) -> Recorded:
     properties = columns.pop(PROPERTIES, {})
     if not properties:
         raise RecordingError(f"{path}: not a chaoslink recording (no {PROPERTY} properties)")
-    return Recorded(_samples(columns, path), properties, _read_events(columns),
+    return Recorded(_samples(columns, path, gaps="gaps" in properties), properties,
+                    _read_events(columns),
                     stores[0].recording_id)
 
 
@@ -530,12 +551,19 @@ def _flat_scalars(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
     return np.asarray(array.flatten().to_numpy(zero_copy_only=False), dtype=np.float64)
 
 
-def _samples(columns: dict, path: Path) -> Samples:
+def _samples(columns: dict, path: Path, *, gaps: bool = False) -> Samples:
+    """Every vehicle's signals at one set of sample times: those of vehicle 0, which every
+    signal must have (``gaps``: the times every signal has; see :func:`merge_parts`)."""
     agents = sorted({int(e.split("/")[2]) for e in columns if e.startswith("/vehicles/")})
     if not agents:
         raise RecordingError(f"{path}: no /vehicles/<i> entities")
     count = len(agents)
     ns, _ = _series(columns, "/vehicles/0/sigma", path)
+    if gaps:
+        for entity in _sampled_entities(columns, agents):
+            ns = np.intersect1d(ns, _series(columns, entity, path)[0])
+        if not ns.size:
+            raise RecordingError(f"{path}: no sample time that every vehicle has")
     t = ns / 1e9
     dims = sorted({e.rsplit("/x", 1)[1] for e in columns if e.startswith("/vehicles/0/oscillator/x")},
                   key=int)
@@ -543,29 +571,80 @@ def _samples(columns: dict, path: Path) -> Samples:
     sigma, rho = np.zeros((len(t), count)), np.zeros((len(t), count))
     for i in agents:
         for k, dim in enumerate(dims):
-            x[:, i, k] = _aligned(columns, f"/vehicles/{i}/oscillator/x{dim}", ns, path)
-        sigma[:, i] = _aligned(columns, f"/vehicles/{i}/sigma", ns, path)
-        rho[:, i] = _aligned(columns, f"/vehicles/{i}/rho", ns, path)
+            x[:, i, k] = _aligned(columns, f"/vehicles/{i}/oscillator/x{dim}", ns, path,
+                                  gaps)
+        sigma[:, i] = _aligned(columns, f"/vehicles/{i}/sigma", ns, path, gaps)
+        rho[:, i] = _aligned(columns, f"/vehicles/{i}/rho", ns, path, gaps)
     gains = np.zeros((len(t), count, count))
     a, b = np.triu_indices(count, k=1)
     if f"/{RAW_GAINS}" in columns:  # a swarm's channel part, not yet expanded
         times, flat = _wide_series(columns, f"/{RAW_GAINS}")
+        if gaps:
+            times, flat = _at(times, flat, ns)
         if not np.array_equal(times, ns):
             raise RecordingError(f"{path}: /{RAW_GAINS} is not sampled like /vehicles/0/sigma")
         gains = flat.reshape(len(t), count, count)
     else:
         for p, q in zip(a, b):
             gains[:, p, q] = gains[:, q, p] = _aligned(columns, f"/adjacency/{p}-{q}/true", ns,
-                                                       path)
+                                                       path, gaps)
     positions = np.zeros((len(t), count, 2))
     for i in agents:
         for k, axis in enumerate("yz"):
-            positions[:, i, k] = _aligned(columns, f"/vehicles/{i}/position/{axis}", ns, path)
+            positions[:, i, k] = _aligned(columns, f"/vehicles/{i}/position/{axis}", ns,
+                                          path, gaps)
     return Samples(t, x, sigma, rho, gains, positions)
 
 
-def _aligned(columns: dict, entity: str, ns: np.ndarray, path: Path) -> np.ndarray:
+def _channel_entity(columns: dict) -> str | None:
+    """The entity sampled like the channel's gains: the emulator's part, or once merged
+    the first link's true gain."""
+    return next((e for e in (f"/{RAW_GAINS}", "/adjacency/0-1/true") if e in columns), None)
+
+
+def _sampled_entities(columns: dict, agents: list[int]) -> list[str]:
+    out = [f"/vehicles/{i}/{name}" for i in agents for name in ("sigma", "position/y")]
+    channel = _channel_entity(columns)
+    return out + ([channel] if channel is not None else [])
+
+
+def _at(times: np.ndarray, values: np.ndarray, ns: np.ndarray):
+    """The rows of ``times`` at ``ns`` (the first of repeated times); where one is
+    missing, times that do not equal ``ns`` (which the caller reports)."""
+    times, first = np.unique(times, return_index=True)
+    rows = np.minimum(np.searchsorted(times, ns), len(times) - 1)
+    return times[rows], values[first][rows]
+
+
+def recorded_gaps(columns: dict) -> list[dict]:
+    """The spans of sample times that some vehicle has and a signal has not: a vehicle's
+    (its agent was down) or the channel's (the emulator was down).
+    ``[{"signal": "vehicle I" | "channel", "from", "to"}]``, in simulation units."""
+    agents = sorted({int(e.split("/")[2]) for e in columns if e.startswith("/vehicles/")})
+    signals = {f"vehicle {i}": f"/vehicles/{i}/sigma" for i in agents}
+    if (channel := _channel_entity(columns)) is not None:
+        signals["channel"] = channel
+    axes = {name: np.unique(np.concatenate([p[0] for p in columns.get(entity, [])]
+                                           or [np.zeros(0, np.int64)]))
+            for name, entity in signals.items()}
+    union = np.unique(np.concatenate([axes[f"vehicle {i}"] for i in agents])) if agents \
+        else np.zeros(0, np.int64)
+    out = []
+    for name, times in axes.items():
+        missing = np.nonzero(~np.isin(union, times))[0]
+        if not missing.size:
+            continue
+        runs = np.split(missing, np.nonzero(np.diff(missing) > 1)[0] + 1)
+        out += [{"signal": name, "from": float(union[r[0]]) / 1e9,
+                 "to": float(union[r[-1]]) / 1e9} for r in runs]
+    return out
+
+
+def _aligned(columns: dict, entity: str, ns: np.ndarray, path: Path,
+             gaps: bool = False) -> np.ndarray:
     times, values = _series(columns, entity, path)
+    if gaps:  # a restarted run's rows (merge_parts)
+        times, values = _at(times, values, ns)
     if not np.array_equal(times, ns):
         raise RecordingError(f"{path}: {entity} is not sampled like /vehicles/0/sigma")
     return values

@@ -84,5 +84,8 @@ def summary_from_recording(path: Path) -> dict:
     props = recorded.properties
     scenario = with_overrides(loads(props["scenario_toml"], source=f"{path} (embedded)"),
                               **json.loads(props["overrides"]))
-    return {**identity(scenario, props["mode"]) | {"version": props["version"]},
-            **summarize(recorded.samples, scenario)}
+    out = {**identity(scenario, props["mode"]) | {"version": props["version"]},
+           **summarize(recorded.samples, scenario)}
+    if "gaps" in props:  # a swarm run with restarts: each vehicle's time without samples
+        out["gaps"] = json.loads(props["gaps"])
+    return out
