@@ -958,7 +958,8 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--{option} {template}: one file for {len(args.id)} agents "
                          f"(fix: put {{id}} in the path, e.g. agent-{{id}}.{option})")
     name = f"agent {args.id[0]}" if not several else f"agents {','.join(map(str, args.id))}"
-    logging.basicConfig(level=logging.INFO, format=f"{name} %(levelname)s %(message)s")
+    logging.basicConfig(level=logging.INFO,
+                        format=f"%(asctime)s {name} %(levelname)s %(message)s")
     scenario = load_scenario(args.scenario, json.loads(args.overrides))
     adapter = ADAPTERS[args.autopilot] if args.autopilot else None
     agents, files, transports = [], [], {}

@@ -482,7 +482,8 @@ def main(argv: list[str] | None = None) -> int:
     add_signing_arguments(parser)
     args = parser.parse_args(argv)
     key = signing_key(parser, args)
-    logging.basicConfig(level=logging.INFO, format="medium %(levelname)s %(message)s")
+    logging.basicConfig(level=logging.INFO,
+                        format="%(asctime)s medium %(levelname)s %(message)s")
     scenario = load_scenario(args.scenario, json.loads(args.overrides))
     faults = Faults(args.loss, args.latency, args.jitter, args.duplicate, scenario.seed)
     recorder = ChannelPart(args.record, args.recording_id, external=args.external) \

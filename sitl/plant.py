@@ -828,7 +828,8 @@ def main(argv: list[str] | None = None) -> int:
     add_signing_arguments(parser)
     args = parser.parse_args(argv)
     key = signing_key(parser, args)
-    logging.basicConfig(level=logging.INFO, format="plant %(levelname)s %(message)s")
+    logging.basicConfig(level=logging.INFO,
+                        format="%(asctime)s plant %(levelname)s %(message)s")
     scenario = load_scenario(args.scenario, json.loads(args.overrides))
     realtime = args.realtime or args.free_run
     try:
