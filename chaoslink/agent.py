@@ -49,6 +49,13 @@ ahead: the vehicle flies period k while the medium computes r_k, so the swarm's 
 goes round two loops side by side (agent → plant → agent, agent → medium → agent)
 rather than one chain through all three. Each half computes exactly what it did in
 one chain; only the order of the datagrams changes.
+
+In real time an r that is late or lost is replaced by the latest one (zero-order hold)
+for at most ``exchange.HOLD_TIME`` time units; beyond it the period has no r (r = 0):
+the oscillator runs uncoupled and the adaptive law's σ = m/n stays where it was (m and
+n then only decay, both at rate ν). Held on for longer, one stale r would drive σ to
+mean(h)/r ≈ 0 while the emulator is down, and the swarm would have to learn σ anew
+rather than only resynchronize when it is back.
 """
 
 from __future__ import annotations
@@ -207,6 +214,8 @@ class Agent:
         self.sent_at: dict[int, float] = {}   # real time: tick → when our sample left
         self.latency = array("f")             # s from our sample out to r back, per period
         self.missed = 0                       # periods whose r was not in when due
+        self.unheld = 0                       # of them, past HOLD_TIME: run without r
+        self.hold_periods = ex.hold_periods(self.period)
         self.overruns = 0                     # periods computed later than one period late
         self.grace = 0.5 * self.period / time_scale  # s a period waits for its r
         self.samples = Samples()
@@ -743,19 +752,30 @@ class Agent:
             telem = self.telemetry[max(self.telemetry)] if self.telemetry else \
                 ex.Telemetry(np.zeros((1, 2)), np.zeros((1, 2)))
             scan = self.scans[max(self.scans)] if self.scans else None
-            if k not in self.signal:
-                self.missed += 1  # zero-order hold: the latest r we have
-            signal = self.signal[k] if k in self.signal else \
-                self.signal[max(self.signal)] if self.signal else (0.0, None)
+            signal = self._signal_at(k)
             out.extend(self._period(k, telem, scan if self.scan_ticks and
                                     k % self.scan_ticks == 0 else None, signal, now))
         return out
+
+    def _signal_at(self, k: int) -> tuple:
+        """r_k, or the latest r held over (ex.hold_periods), or none (module docstring)."""
+        if k in self.signal:
+            return self.signal[k]
+        self.missed += 1
+        if not self.signal:
+            return (0.0, None)
+        latest = max(self.signal)
+        if k - latest > self.hold_periods:
+            self.unheld += 1  # the relay (what the motion needs) is still the latest one
+            return (0.0, self.signal[latest][1])
+        return self.signal[latest]
 
     def stats(self) -> dict:
         """Real-time figures of this agent's chaos link (lockstep: none), and how often
         the safety limits acted."""
         lat = np.array(self.latency, dtype=np.float64)
-        return {"periods": self.tick, "missed": self.missed, "overruns": self.overruns,
+        return {"periods": self.tick, "missed": self.missed, "unheld": self.unheld,
+                "overruns": self.overruns,
                 "replies": len(lat), "latency_s": lat.round(7).tolist(),
                 "safety": dict(self.guard.counts) if self.guard is not None else {},
                 "holds": self.holds, "mode_losses": self.mode_losses,

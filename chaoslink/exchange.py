@@ -39,6 +39,18 @@ from .topology import estimated_distances, three_node_adjacency
 from .tracks import positions as track_positions
 from .wire import Site, f32, medium_positions, scan_wire
 
+# Real time: a late or lost sample (an agent's H at the emulator, r at the agent) is
+# replaced by the latest one for at most this many time units, then taken as silent
+# (H = 0: that agent contributes nothing; r = 0: the oscillator runs uncoupled and
+# σ = m/n stays put). Held on longer, a stale value biases everyone's estimate: one r
+# held while the emulator is down drives σ to mean(h)/r, about 0.
+HOLD_TIME = 0.25
+
+
+def hold_periods(period: float) -> int:
+    """The periods a sample may be held over (HOLD_TIME), at least one."""
+    return max(1, int(HOLD_TIME / period + 1e-9))
+
 
 class Telemetry(NamedTuple):
     """What an agent knows of its vehicle: LOCAL_POSITION_NED, as float32."""

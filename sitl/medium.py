@@ -14,7 +14,9 @@ every agent's CL_TX and every vehicle's position stamped t_k have arrived; lost
 datagrams are asked for again (MAV_CMD_REQUEST_MESSAGE to a vehicle; an agent repeats
 CL_TX until its CL_RX arrives), so a run is deterministic and as fast as the machine.
 **Real time** (``--realtime``): a timer fires every period / time_scale; whatever
-arrived last is used (zero-order hold), late or lost messages are not waited for.
+arrived last is used (zero-order hold, for at most ``exchange.HOLD_TIME``: an agent
+silent for longer contributes H = 0, as a radio that is off), late or lost messages
+are not waited for.
 
 **Faults** are seeded per link and period, so a faulty lockstep run is repeatable: an
 uplink loss holds that agent's last H, a downlink loss holds the agent's last r, a
@@ -138,6 +140,7 @@ class Medium:
         self.late_samples = 0      # samples that came after their period was relayed
         self.held_periods = 0      # periods relayed with some agent's sample held
         self._wait = 0.5 * self.period / self.time_scale  # s a period waits for stragglers
+        self.hold = ex.hold_periods(self.period)  # then a silent agent's H is 0
         if self.recorder is not None:
             n = self.count
             self.recorder.warm(0.0, np.zeros((n, 2)), np.zeros((n, n)),
@@ -310,8 +313,8 @@ class Medium:
             h, sigma = np.empty(self.count), np.empty(self.count)
             for i in range(self.count):
                 sample = self.h.get((i, k))
-                if sample is None:  # hold this agent's latest sample before k
-                    older = [t for (j, t) in self.h if j == i and t < k]
+                if sample is None:  # hold its latest sample (ex.HOLD_TIME), then H = 0
+                    older = [t for (j, t) in self.h if j == i and k - self.hold <= t < k]
                     sample = self.h[(i, max(older))] if older else (0.0, 1.0)
                 h[i], sigma[i] = sample
             if len(self.latest_position) < self.count:
