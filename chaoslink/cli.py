@@ -148,6 +148,10 @@ def _parser() -> argparse.ArgumentParser:
                             "keygen FILE makes one)")
     swarm.add_argument("--require-signing", action="store_true",
                        help="refuse to start without --key")
+    swarm.add_argument("--respawn", type=int, default=0, metavar="K",
+                       help="real time: restart an agent process or the channel emulator "
+                            "that dies, up to K times each; it rejoins the running swarm "
+                            "(default 0: a part that dies stops the run)")
     swarm.add_argument("--no-progress", action="store_true")
     swarm.set_defaults(handler=_swarm)
 
@@ -237,7 +241,7 @@ def _swarm(args: argparse.Namespace) -> int:
                          jitter=args.jitter, duplicate=args.duplicate,
                          keep_parts=args.keep_parts,
                          agents_per_process=args.agents_per_process,
-                         on_ground=args.on_ground, key=args.key)
+                         on_ground=args.on_ground, key=args.key, respawn=args.respawn)
     if args.require_signing and args.key is None:
         print("chaoslink swarm: signing is required (--require-signing) but no key was given "
               "(fix: --key FILE; chaoslink keygen FILE makes one)", file=sys.stderr)
@@ -258,8 +262,9 @@ def _swarm(args: argparse.Namespace) -> int:
     label = f"swarm {base.name} ({'real time' if args.realtime else 'lockstep'})"
     try:
         with _progress(console, not args.no_progress, label) as update:
-            result = sw.run(args.scenario, overrides, out,
-                            options, announce=announce, progress=update)
+            result = sw.run(args.scenario, overrides, out, options, announce=announce,
+                            progress=update, notice=lambda text: console.print(
+                                f"chaoslink swarm: {text}", markup=False, highlight=False))
     except sw.SwarmError as exc:
         print(f"chaoslink swarm: {exc}", file=sys.stderr)
         if exc.recording is not None:
@@ -274,6 +279,13 @@ def _swarm(args: argparse.Namespace) -> int:
     print(f"channel    {channel['periods']} periods, {lost} datagrams lost to emulated faults, "
           f"drops {channel['drops'] or 'none'}")
     print(f"open it    {_rerun_command()} {result.recording}")
+    for restart in channel["restarts"]:
+        print(f"restarted  {restart['part']} at period {restart['period']} (it exited with "
+              f"code {restart['exit_code']})")
+    for gap in channel["gaps"]:
+        print(f"gap        {gap['signal']}: no samples from t = {gap['from']:g} to "
+              f"{gap['to']:g} ({'the emulator' if gap['signal'] == 'channel' else 'its agent'}"
+              " was down)")
     print(f"wall time  {result.wall_time:.1f} s ({channel['clock']})")
     return 0
 

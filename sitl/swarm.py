@@ -171,6 +171,7 @@ class Child:
     log: Path
     process: subprocess.Popen | None = None
     finished: bool = False
+    restarts: int = 0
 
     @property
     def code(self) -> int | None:
@@ -195,6 +196,7 @@ class Options:
     agents_per_process: int = 1
     on_ground: bool = False
     key: str | None = None  # a signing key file: every link of the run MAVLink 2 signed
+    respawn: int = 0  # real time: restarts allowed per agent process and for the emulator
 
 
 @dataclass
@@ -222,9 +224,14 @@ def swarm_overrides(scenario, overrides: dict, exchange_period: float | None) ->
 
 def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
         progress: Callable[[int, int], None] | None = None,
-        announce: Callable[[Plan], None] | None = None) -> Result:
+        announce: Callable[[Plan], None] | None = None,
+        notice: Callable[[str], None] | None = None) -> Result:
     """Launch, supervise and collect a swarm run (see the module docstring)."""
     from chaoslink.runs import load_scenario
+
+    if options.respawn and not options.realtime:
+        raise SwarmError("--respawn restarts a part in a running swarm: real time only (a "
+                         "lockstep period waits for every agent; fix: --realtime)")
 
     scenario = load_scenario(scenario_arg, overrides)
     the_plan = plan(scenario.n_agents, base_port=options.base_port,
@@ -294,7 +301,8 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
             "--tlog", str(out / "vehicle-{id}.tlog"),
             "--stats", str(parts / "agent-{id}.json")], logs / f"agent-{first}.log"))
     started = time.monotonic()
-    supervisor = _Supervisor(children, options.stall_timeout, progress)
+    supervisor = _Supervisor(children, options.stall_timeout, progress, options.respawn,
+                             notice)
     try:
         supervisor.run()
     except SwarmError as exc:  # stopped, or a part died: keep what was recorded
@@ -303,7 +311,7 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
         raise
     wall = time.monotonic() - started
     return _collect(scenario, scenario_arg, overrides, out, recording_id, options, the_plan,
-                    children, wall)
+                    children, wall, supervisor.restarts)
 
 
 def _span(indices: list[int]) -> str:
@@ -328,11 +336,17 @@ def _warm_kernel(scenario) -> None:
 
 
 class _Supervisor:
-    """Start the children, follow the medium's progress, stop everything on any failure."""
+    """Start the children, follow the medium's progress, stop everything on any failure
+    (``respawn``: restart a dead agent process or emulator up to that many times each;
+    never the plant, whose vehicles would be new ones)."""
 
     def __init__(self, children: list[Child], stall_timeout: float,
-                 progress: Callable[[int, int], None] | None) -> None:
+                 progress: Callable[[int, int], None] | None, respawn: int = 0,
+                 notice: Callable[[str], None] | None = None) -> None:
         self.children, self.stall_timeout, self.progress = children, stall_timeout, progress
+        self.respawn, self.notice = respawn, notice or (lambda text: print(text,
+                                                                           file=sys.stderr))
+        self.restarts: list[dict] = []
         self.signalled: int | None = None
         self.buffer = b""
         self.last_tick, self.last_change = -1, time.monotonic()
@@ -342,13 +356,7 @@ class _Supervisor:
                     (signal.SIGINT, signal.SIGTERM)}
         try:
             for child in self.children:
-                child.process = subprocess.Popen(
-                    child.argv, stdin=subprocess.DEVNULL,
-                    stdout=subprocess.PIPE if child.name == "medium" else subprocess.DEVNULL,
-                    stderr=open(child.log, "wb"),  # noqa: SIM115  the child owns it
-                    start_new_session=True,  # no preexec_fn: this process may have threads
-                    env={**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid())})
-            os.set_blocking(self._named("medium").process.stdout.fileno(), False)
+                self._start(child)
             self._wait()
         except BaseException:
             self._stop_all()
@@ -356,6 +364,28 @@ class _Supervisor:
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
+
+    def _start(self, child: Child) -> None:
+        child.process = subprocess.Popen(
+            child.argv, stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE if child.name == "medium" else subprocess.DEVNULL,
+            stderr=open(child.log, "ab" if child.restarts else "wb"),  # noqa: SIM115  the
+            start_new_session=True,  # child owns it; no preexec_fn: we may have threads
+            env={**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid())})
+        if child.name == "medium":
+            os.set_blocking(child.process.stdout.fileno(), False)
+            self.buffer = b""
+
+    def _restart(self, child: Child, code: int) -> None:
+        pid = child.process.pid
+        child.restarts += 1
+        self.restarts.append({"part": child.name, "pid": pid, "exit_code": code,
+                              "period": self.last_tick, "wall_time": round(time.time(), 3)})
+        self.notice(f"{child.name} (pid {pid}) exited with code {code} at period "
+                    f"{self.last_tick}; restarted ({child.restarts} of {self.respawn}), it "
+                    f"rejoins the running swarm. Its log: {child.log}")
+        self._start(child)
+        self.last_change = time.monotonic()
 
     def _named(self, name: str) -> Child | None:
         return next((c for c in self.children if c.name == name), None)
@@ -380,6 +410,9 @@ class _Supervisor:
                     continue
                 if code == 0 and child is not plant:
                     child.finished = True
+                    continue
+                if child is not plant and child.restarts < self.respawn:
+                    self._restart(child, code)
                     continue
                 self._stop_all()
                 raise SwarmError(f"{child.name} (pid {child.process.pid}) exited with code "
@@ -462,6 +495,8 @@ def realtime_figures(agents: list[dict], channel: dict) -> dict:
     return {"latency_ms_p50": ms(50), "latency_ms_p99": ms(99), "latency_ms_max": ms(100),
             "replies": int(latency.size), "periods": sum(a["periods"] for a in agents),
             "missed_deadlines": sum(a["missed"] for a in agents),
+            # of them, r missing for longer than exchange.HOLD_TIME: run without r
+            "periods_without_r": sum(a.get("unheld", 0) for a in agents),
             "overruns": sum(a["overruns"] for a in agents),
             "late_samples": channel.get("late_samples", 0),
             "held_periods": channel.get("held_periods", 0)}
@@ -491,7 +526,8 @@ def _salvage(scenario, scenario_arg: str, overrides: dict, out: Path, recording_
 
 
 def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_id: str,
-             options: Options, the_plan: Plan, children: list[Child], wall: float) -> Result:
+             options: Options, the_plan: Plan, children: list[Child], wall: float,
+             restarts: list[dict] | None = None) -> Result:
     from chaoslink import __version__
     from chaoslink.recording import RunInfo, merge_parts
     from chaoslink.runs import SUMMARY, summary_from_recording
@@ -503,7 +539,8 @@ def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_
                    wall)
     parts = sorted((out / "parts").glob("*.rrd"))
     unreadable = merge_parts(rrd, recording_id, scenario, parts, info, clock=clock,
-                             personality=options.personality, backend="swarm")
+                             personality=options.personality, backend="swarm",
+                             gaps=bool(restarts))
     if unreadable:
         raise SwarmError(f"recording parts could not be read: {', '.join(unreadable)}")
     summary = summary_from_recording(rrd)
@@ -519,11 +556,15 @@ def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_
         "medium_port": the_plan.medium_port,
         "agent_processes": len(agent_groups(the_plan, options.agents_per_process)),
         "tlogs": sorted(p.name for p in out.glob("*.tlog")),
+        "restarts": restarts or [], "gaps": summary.pop("gaps", []),
     }
     agents = [json.loads(p.read_text(encoding="utf-8"))
               for p in sorted((out / "parts").glob("agent-*.json"),
                               key=lambda p: int(p.stem.split("-")[1]))]
     summary["swarm"]["safety"] = [a.get("safety", {}) for a in agents]  # interventions
+    summary["swarm"]["failsafe"] = [  # per agent (a restarted one: since its restart)
+        {key: a.get(key, 0) for key in ("holds", "mode_losses", "vehicle_link_losses")}
+        for a in agents]
     if options.realtime:
         summary["swarm"]["realtime"] = realtime_figures(agents, channel)
     (out / SUMMARY).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")

@@ -3,12 +3,15 @@ agent rejoins the running swarm and resynchronizes; a restarted emulator picks u
 agents' period; meanwhile the others fly on, or hold."""
 
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 from bus import Bus
 
 from chaoslink.agent import Agent
 from chaoslink.channel import true_sigma
+from chaoslink.exchange import HOLD_TIME
 from chaoslink.runs import load_scenario
 from chaoslink.simulate import simulate
 from sitl.medium import Medium
@@ -67,6 +70,13 @@ def test_a_killed_agent_restarted_rejoins_and_its_sigma_is_back_within_2_percent
     bus.services["agent2"] = Dead()  # SIGKILL: no farewell, its vehicle's timeout holds it
     bus.run(lambda: False, max_time=70.0, step=0.01)
     assert all(agents[i].tick > before[i] + 150 for i in (0, 1, 3, 4))  # the others fly on
+    truth = simulate(scenario)  # static: the same gains throughout
+    for i in (0, 1, 3, 4):  # past HOLD_TIME the emulator takes the dead one as silent
+        t, sigma = np.array(agents[i].samples.t), np.array(agents[i].samples.sigma)
+        gains = truth.gains[np.searchsorted(truth.t, t[-1])]
+        without = 1.0 / (gains[i].sum() - gains[i, 2])  # σ_i with the link to 2 lost
+        now = np.median(sigma[t > t[-1] - 3.0])  # (still settling: the four resynchronize)
+        assert abs(now - without) < abs(now - 1.0 / gains[i].sum())  # a link lost
     back = Agent(scenario, 2, lockstep=False)  # a new process: none of the old state
     bus.services["agent2"] = back
     bus.run(lambda: all(a.done() for a in [*agents[:2], back, *agents[3:]]),
@@ -74,12 +84,11 @@ def test_a_killed_agent_restarted_rejoins_and_its_sigma_is_back_within_2_percent
     assert back.done() and back.joined_at is not None
     joined = back.joined_at * back.period
     assert 60.0 < joined < 75.0
-    truth = simulate(scenario)
     t, error = _sigma_error(back, truth, joined)
     assert error.max() > 0.02  # it did have to resynchronize
     assert _back_within(t, error) - joined <= 100.0
-    for other in (0, 1, 3, 4):  # the others: disturbed by the dead one's held sample, and
-        t_other, err = _sigma_error(agents[other], truth, 50.0)  # back with it
+    for other in (0, 1, 3, 4):  # the others: their link to the dead one lost, and back
+        t_other, err = _sigma_error(agents[other], truth, 50.0)  # with it
         assert _back_within(t_other, err) - joined <= 100.0
 
 
@@ -95,6 +104,11 @@ def test_a_restarted_emulator_takes_up_the_agents_period_and_they_fly_again():
     bus.run(lambda: False, max_time=40.0, step=0.01)
     assert all(a.held for a in agents)  # every vehicle in its hold mode
     assert all(v.mode == agents[0].adapter.hold_mode for v in plant.vehicles)
+    for a in agents:  # no r past HOLD_TIME: σ = m/n kept, not driven by one stale r
+        t, sigma = np.array(a.samples.t), np.array(a.samples.sigma)
+        down = sigma[(t >= 30.0 + HOLD_TIME + 0.1) & (t <= 40.0)]
+        assert down.size >= 12 and np.ptp(down) <= 1e-9 * down[0]
+        assert a.unheld > 0.9 * (10.0 - HOLD_TIME) / a.period
     at_restart = agents[0].tick
     fresh = Medium(scenario, lockstep=False)
     bus.services["medium"] = fresh
@@ -107,3 +121,99 @@ def test_a_restarted_emulator_takes_up_the_agents_period_and_they_fly_again():
     assert np.all(np.isfinite(x))
     spread = np.sqrt(((x - x.mean(axis=0)) ** 2).sum(axis=1).mean())
     assert spread < 0.5  # synchronized again by the end
+
+
+# --------------------------------------------------------------------------- real processes
+
+
+def _pids(marker: str, *words: str) -> list[int]:
+    """The processes whose command line holds ``marker`` and every one of ``words``."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            argv = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        text = [a.decode(errors="replace") for a in argv]
+        if any(marker in a for a in text) and all(w in text for w in words):
+            out.append(int(entry.name))
+    return out
+
+
+def _flown(tlog: Path) -> float:
+    """Simulation time the vehicle has flown so far, from its telemetry in the tlog (which
+    the agent writes as it goes): the span of LOCAL_POSITION_NED's time_boot_ms."""
+    from pymavlink import mavutil
+
+    if not tlog.exists():
+        return 0.0
+    log = mavutil.mavlink_connection(str(tlog))
+    stamps = []
+    while (m := log.recv_match(type="LOCAL_POSITION_NED")) is not None:
+        stamps.append(m.time_boot_ms)
+    log.close()
+    return (max(stamps) - min(stamps)) / 1e3 if stamps else 0.0
+
+
+def test_respawn_a_swarm_of_processes_restarts_an_agent_killed_with_sigkill(tmp_path):
+    """chaoslink swarm --realtime --respawn 1: agent 2's process is killed with SIGKILL;
+    the launcher starts it again, it rejoins, resynchronizes (σ back within 2 % in ≤ 100
+    time units), the others fly on, and the run still ends with one recording, its
+    summary (naming the restart and the gap) and a tlog readable to the end."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from pymavlink import mavutil
+
+    from chaoslink.recording import read
+
+    out = tmp_path / "run"
+    launcher = subprocess.Popen(
+        [sys.executable, "-m", "chaoslink.cli", "swarm", "static-five", "--realtime",
+         "--time-scale", "5", "--duration", "200", "--exchange-period", "0.05",
+         "--respawn", "1", "--out", str(out), "--no-progress", "--base-port", "22500"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (pids := _pids(str(out), "chaoslink.agent", "--id", "2")):
+            assert time.monotonic() < deadline and launcher.poll() is None, "no agent 2"
+            time.sleep(0.2)
+        while _flown(out / "vehicle-2.tlog") < 20.0:  # synchronized, some 20 time units in
+            assert time.monotonic() < deadline + 60 and launcher.poll() is None, "not flying"
+            time.sleep(0.5)
+        os.kill(pids[0], signal.SIGKILL)
+        stdout, stderr = launcher.communicate(timeout=240)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    assert launcher.returncode == 0, stderr[-3000:]
+    assert f"agent 2 (pid {pids[0]}) exited with code -9" in stderr and "restarted" in stdout
+    summary = json.loads((out / "summary.json").read_text())
+    swarm = summary["swarm"]
+    assert [(r["part"], r["exit_code"]) for r in swarm["restarts"]] == [("agent 2", -9)]
+    [gap] = swarm["gaps"]  # only vehicle 2 misses samples: the others flew on
+    assert gap["signal"] == "vehicle 2" and 15.0 < gap["from"] < gap["to"] < gap["from"] + 80.0
+    assert swarm["realtime"]["periods"] >= 4 * 4000  # the others' every period
+    recorded = read(out / "static-five.rrd")
+    s = recorded.samples
+    truth = true_sigma(s.gains)[:, 2]
+    after = s.t > gap["to"]
+    t, error = s.t[after], np.abs(s.sigma[after, 2] - truth[after]) / truth[after]
+    assert error.max() > 0.02  # it did have to resynchronize
+    back = _back_within(t, error, window=100) - gap["to"]
+    print(f"agent 2 down from t = {gap['from']} to {gap['to']}; σ back within 2 % "
+          f"{back:.1f} time units after; latency {swarm['realtime']}")
+    assert back <= 100.0
+    log = mavutil.mavlink_connection(str(out / "vehicle-2.tlog"))
+    frames = bad = 0
+    while (m := log.recv_match()) is not None:
+        frames += 1
+        bad += m.get_type() == "BAD_DATA"
+    log.close()
+    assert frames > 1000 and bad == 0  # both agents' frames, none cut short
