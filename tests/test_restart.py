@@ -4,10 +4,10 @@ agents' period; meanwhile the others fly on, or hold."""
 
 import math
 import os
-from pathlib import Path
 
 import numpy as np
 from bus import Bus
+from procs import flown, pids
 
 from chaoslink.agent import Agent
 from chaoslink.channel import true_sigma
@@ -126,37 +126,6 @@ def test_a_restarted_emulator_takes_up_the_agents_period_and_they_fly_again():
 # --------------------------------------------------------------------------- real processes
 
 
-def _pids(marker: str, *words: str) -> list[int]:
-    """The processes whose command line holds ``marker`` and every one of ``words``."""
-    out = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            argv = (entry / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        text = [a.decode(errors="replace") for a in argv]
-        if any(marker in a for a in text) and all(w in text for w in words):
-            out.append(int(entry.name))
-    return out
-
-
-def _flown(tlog: Path) -> float:
-    """Simulation time the vehicle has flown so far, from its telemetry in the tlog (which
-    the agent writes as it goes): the span of LOCAL_POSITION_NED's time_boot_ms."""
-    from pymavlink import mavutil
-
-    if not tlog.exists():
-        return 0.0
-    log = mavutil.mavlink_connection(str(tlog))
-    stamps = []
-    while (m := log.recv_match(type="LOCAL_POSITION_NED")) is not None:
-        stamps.append(m.time_boot_ms)
-    log.close()
-    return (max(stamps) - min(stamps)) / 1e3 if stamps else 0.0
-
-
 def test_respawn_a_swarm_of_processes_restarts_an_agent_killed_with_sigkill(tmp_path):
     """chaoslink swarm --realtime --respawn 1: agent 2's process is killed with SIGKILL;
     the launcher starts it again, it rejoins, resynchronizes (σ back within 2 % in ≤ 100
@@ -180,20 +149,20 @@ def test_respawn_a_swarm_of_processes_restarts_an_agent_killed_with_sigkill(tmp_
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60
-        while not (pids := _pids(str(out), "chaoslink.agent", "--id", "2")):
+        while not (victims := pids(str(out), "chaoslink.agent", "--id", "2")):
             assert time.monotonic() < deadline and launcher.poll() is None, "no agent 2"
             time.sleep(0.2)
-        while _flown(out / "vehicle-2.tlog") < 20.0:  # synchronized, some 20 time units in
+        while flown(out / "vehicle-2.tlog") < 20.0:  # mid-run: some 20 time units in
             assert time.monotonic() < deadline + 60 and launcher.poll() is None, "not flying"
             time.sleep(0.5)
-        os.kill(pids[0], signal.SIGKILL)
+        os.kill(victims[0], signal.SIGKILL)
         stdout, stderr = launcher.communicate(timeout=240)
     finally:
         if launcher.poll() is None:
             launcher.kill()
             launcher.wait()
     assert launcher.returncode == 0, stderr[-3000:]
-    assert f"agent 2 (pid {pids[0]}) exited with code -9" in stderr and "restarted" in stdout
+    assert f"agent 2 (pid {victims[0]}) exited with code -9" in stderr and "restarted" in stdout
     summary = json.loads((out / "summary.json").read_text())
     swarm = summary["swarm"]
     assert [(r["part"], r["exit_code"]) for r in swarm["restarts"]] == [("agent 2", -9)]

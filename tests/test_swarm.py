@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from procs import children
 from pymavlink import mavutil
 from rerun.chunk import RrdReader
 
@@ -203,19 +204,6 @@ def test_the_cli_refuses_a_taken_port_before_starting_anything(tmp_path):
     assert not (tmp_path / "run").exists()
 
 
-def _children(pid: int) -> list[int]:
-    found = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                stat = Path(f"/proc/{entry}/stat").read_text()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                found.append(int(entry))
-    return found
-
-
 def _alive(pid: int) -> bool:
     try:
         state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
@@ -231,11 +219,11 @@ def _start(tmp_path, *extra, processes=7):
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
-        kids = _children(process.pid)
+        kids = children(process.pid)
         tlog = tmp_path / "vehicle-4.tlog"
         if len(kids) == processes and tlog.exists() and tlog.stat().st_size > 50_000:
             time.sleep(1.0)  # flying: a few hundred periods logged already
-            return process, _children(process.pid)
+            return process, children(process.pid)
         time.sleep(0.2)
     process.kill()
     raise AssertionError("the swarm did not start")

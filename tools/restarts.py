@@ -35,8 +35,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path[:0] = [str(ROOT / "tools")]
+sys.path[:0] = [str(ROOT / "tests"), str(ROOT / "tools")]
 
+from procs import flown, pids
 from report import REPORT, write_section
 
 from chaoslink.channel import true_sigma
@@ -44,35 +45,6 @@ from chaoslink.recording import read
 
 LIMIT = 0.02
 WINDOW = 100  # samples (record interval 0.5: 50 time units) of the median σ error
-
-
-def flown(tlog: Path) -> float:
-    """Simulation time a vehicle has flown, from the LOCAL_POSITION_NED in its tlog."""
-    from pymavlink import mavutil
-
-    if not tlog.exists():
-        return 0.0
-    log = mavutil.mavlink_connection(str(tlog))
-    stamps = []
-    while (m := log.recv_match(type="LOCAL_POSITION_NED")) is not None:
-        stamps.append(m.time_boot_ms)
-    log.close()
-    return (max(stamps) - min(stamps)) / 1e3 if stamps else 0.0
-
-
-def pids(marker: str, *words: str) -> list[int]:
-    """The processes whose command line holds ``marker`` and every one of ``words``."""
-    out = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                argv = [a.decode(errors="replace")
-                        for a in (entry / "cmdline").read_bytes().split(b"\0")]
-            except OSError:
-                continue
-            if any(marker in a for a in argv) and all(w in argv for w in words):
-                out.append(int(entry.name))
-    return out
 
 
 def back_within(t: np.ndarray, error: np.ndarray, window: int = WINDOW) -> float | None:

@@ -1,0 +1,50 @@
+"""Finding and following a swarm's real processes (Linux /proc), for the tests that
+start them and for the tools that measure them (tools/soak.py, tools/restarts.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid``."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                found.append(int(entry.name))
+    return found
+
+
+def pids(marker: str, *words: str) -> list[int]:
+    """The processes whose command line holds ``marker`` and every one of ``words``."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                argv = [a.decode(errors="replace")
+                        for a in (entry / "cmdline").read_bytes().split(b"\0")]
+            except OSError:
+                continue
+            if any(marker in a for a in argv) and all(w in argv for w in words):
+                found.append(int(entry.name))
+    return found
+
+
+def flown(tlog: Path) -> float:
+    """Simulation time a vehicle has flown so far, from its telemetry in the tlog (which
+    its agent writes as it goes): the span of LOCAL_POSITION_NED's time_boot_ms."""
+    from pymavlink import mavutil
+
+    if not tlog.exists():
+        return 0.0
+    log = mavutil.mavlink_connection(str(tlog))
+    stamps = []
+    while (m := log.recv_match(type="LOCAL_POSITION_NED")) is not None:
+        stamps.append(m.time_boot_ms)
+    log.close()
+    return (max(stamps) - min(stamps)) / 1e3 if stamps else 0.0
