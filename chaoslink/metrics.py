@@ -95,6 +95,22 @@ def resync_time(t: np.ndarray, error: np.ndarray, after: float,
     return float(t[bad[-1] + 1]) if bad[-1] + 1 < len(t) else None
 
 
+def settled_from(t: np.ndarray, error: np.ndarray, *, limit: float,
+                 window: int) -> float | None:
+    """First time from which every run of ``window`` samples has a median ``error``
+    within ``limit`` to the end (None: never, or fewer than ``window`` samples).
+
+    The median over a window, not each sample: an estimate like σ fluctuates sample to
+    sample even in a steady swarm."""
+    if len(error) < window:
+        return None
+    medians = np.median(np.lib.stride_tricks.sliding_window_view(error, window), axis=1)
+    bad = np.nonzero(~(medians <= limit))[0]  # NaN counts as not settled
+    if not bad.size:
+        return float(t[0])
+    return float(t[bad[-1] + 1]) if bad[-1] + 1 < len(medians) else None
+
+
 def sigma_errors(s: Samples, changes: np.ndarray, start: float | None) -> np.ndarray:
     """(T, N) relative σ error, NaN where excluded (isolated, before ``start``, settling)."""
     truth = true_sigma(s.gains)

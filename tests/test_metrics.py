@@ -1,7 +1,7 @@
 import numpy as np
 
 import chaoslink
-from chaoslink.metrics import resync_time, sync_time, timeline
+from chaoslink.metrics import resync_time, settled_from, sync_time, timeline
 
 
 def test_sync_time_needs_the_error_to_stay_low():
@@ -19,6 +19,20 @@ def test_resync_time_is_from_when_it_stays_low_to_the_end():
     error[80] = 0.5
     assert resync_time(t, error, after=50) == 81.0
     assert resync_time(t, np.ones_like(t), after=50) is None
+
+
+def test_settled_from_takes_the_windowed_median_to_the_end():
+    t = np.arange(0, 100, 1.0)
+    error = np.where(t < 30, 0.5, 0.01)
+    error[60] = 0.9  # one outlier in a window of five: the median stays low
+    assert settled_from(t, error, limit=0.02, window=5) == 28.0  # window 28-32: 3 of 5 low
+    error[90:] = 0.5  # bad again at the end: not settled
+    assert settled_from(t, error, limit=0.02, window=5) is None
+    assert settled_from(t[:3], error[:3], limit=0.02, window=5) is None  # too few to tell
+    error = np.full_like(t, 0.01)
+    error[50] = np.nan  # a NaN is never within the limit
+    assert settled_from(t, error, limit=0.02, window=1) == 51.0
+    assert settled_from(t, np.zeros_like(t), limit=0.02, window=5) == 0.0
 
 
 def test_timeline_matches_nanoseconds():

@@ -13,6 +13,7 @@ from procs import flown, pids
 from chaoslink.agent import Agent
 from chaoslink.channel import true_sigma
 from chaoslink.exchange import HOLD_TIME
+from chaoslink.metrics import settled_from
 from chaoslink.runs import load_scenario
 from chaoslink.simulate import simulate
 from sitl.medium import Medium
@@ -54,14 +55,6 @@ def _sigma_error(agent, truth, t_from):
     return t[keep], np.abs(sigma - true) / true
 
 
-def _back_within(t, error, limit=0.02, window=20):
-    """From when on every window of ``window`` samples (10 time units here) has a median
-    error within ``limit`` (σ fluctuates sample to sample even in a steady swarm)."""
-    medians = np.array([np.median(error[k:k + window]) for k in range(len(error) - window + 1)])
-    bad = np.nonzero(medians > limit)[0]
-    return t[bad[-1] + 1] if bad.size else t[0]
-
-
 def test_a_killed_agent_restarted_rejoins_and_its_sigma_is_back_within_2_percent():
     scenario = load_scenario("static-five", {"duration": 200.0, "coupling": "sampled",
                                              "exchange_period": 0.05, "record_interval": 0.5})
@@ -87,10 +80,12 @@ def test_a_killed_agent_restarted_rejoins_and_its_sigma_is_back_within_2_percent
     assert 60.0 < joined < 75.0
     t, error = _sigma_error(back, truth, joined)
     assert error.max() > 0.02  # it did have to resynchronize
-    assert _back_within(t, error) - joined <= 100.0
+    back_at = settled_from(t, error, limit=0.02, window=20)  # 20 samples: 10 time units
+    assert back_at is not None and back_at - joined <= 100.0
     for other in (0, 1, 3, 4):  # the others: their link to the dead one lost, and back
         t_other, err = _sigma_error(agents[other], truth, 50.0)  # with it
-        assert _back_within(t_other, err) - joined <= 100.0
+        settled = settled_from(t_other, err, limit=0.02, window=20)
+        assert settled is not None and settled - joined <= 100.0
 
 
 def test_a_restarted_emulator_takes_up_the_agents_period_and_they_fly_again():

@@ -41,22 +41,11 @@ from procs import flown, pids
 from report import REPORT, write_section
 
 from chaoslink.channel import true_sigma
+from chaoslink.metrics import settled_from
 from chaoslink.recording import read
 
 LIMIT = 0.02
 WINDOW = 100  # samples (record interval 0.5: 50 time units) of the median σ error
-
-
-def back_within(t: np.ndarray, error: np.ndarray, window: int = WINDOW) -> float | None:
-    """From when on every ``window`` samples have a median error within LIMIT (None:
-    never, or too few samples left to tell)."""
-    if len(error) < window:
-        return None
-    medians = np.array([np.median(error[k:k + window]) for k in range(len(error) - window + 1)])
-    bad = np.nonzero(medians > LIMIT)[0]
-    if not bad.size:
-        return float(t[0])
-    return float(t[bad[-1] + 1]) if bad[-1] + 1 < len(medians) else None
 
 
 def experiment(part: str, args) -> dict:
@@ -96,12 +85,14 @@ def experiment(part: str, args) -> dict:
               "realtime": swarm["realtime"],
               "command": " ".join(["chaoslink", *argv[3:-5], "--out", "RUN"])}
     if part == "agent":
-        result["back"] = back_within(samples.t[after], error[after, 2])
+        result["back"] = settled_from(samples.t[after], error[after, 2], limit=LIMIT,
+                                      window=WINDOW)
     else:
         before = samples.t <= gap["from"]
         result["before"] = [float(e) for e in error[before][-1]]
         result["just_after"] = [float(e) for e in error[after][0]]
-        backs = [back_within(samples.t[after], error[after, i]) for i in range(error.shape[1])]
+        backs = [settled_from(samples.t[after], error[after, i], limit=LIMIT, window=WINDOW)
+                 for i in range(error.shape[1])]
         result["back"] = None if None in backs else max(backs)
     return result
 
