@@ -353,8 +353,8 @@ class Agent:
 
     def _ranges(self, message) -> np.ndarray:
         sensor = self.sc.motion.sensor
-        cm = np.array([message.distances[int(sector_of_ray(k))] for k in range(SECTORS)])
-        return ranges_from_cm(cm[:sensor.n_rays], sensor.max_range)[None, :]
+        cm = np.asarray(message.distances)[sector_of_ray(np.arange(min(sensor.n_rays, SECTORS)))]
+        return ranges_from_cm(cm, sensor.max_range)[None, :]
 
     def _advance_state(self, now: float):
         """The handshake of the module docstring, driven by what HEARTBEAT says."""

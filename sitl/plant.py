@@ -214,6 +214,7 @@ class Plant:
         self.last_recorded = -math.inf
         self.next_idle = clock_start
         self.global_cache = None
+        self.scan_cache = None
         self.requests_pending = False
         self.default_streams = personality == "px4"  # ArduPilot: streams off until asked
         if personality not in PERSONALITIES:
@@ -731,16 +732,22 @@ class Plant:
 
     def _obstacle_distance(self, i: int, t_ms: int):
         motion = self.sc.motion
-        ranges, _ = scan(self.p[i][None, :], self.v[i][None, :], motion.sensor,
-                         self.sc.obstacles)
-        cm = ranges_to_cm(ranges[0], motion.sensor.max_range)
-        distances = [65535] * SECTORS
-        for k, value in enumerate(cm[:SECTORS]):
-            distances[int(sector_of_ray(k))] = int(value)
+        cm = self._scans()[i]
+        distances = np.full(SECTORS, 65535, dtype=np.int64)  # 65535: a sector we do not scan
+        distances[sector_of_ray(np.arange(len(cm)))] = cm
         return mavlink.MAVLink_obstacle_distance_message(
-            t_ms * 1000, mavlink.MAV_DISTANCE_SENSOR_LASER, distances, 5, 1,
+            t_ms * 1000, mavlink.MAV_DISTANCE_SENSOR_LASER, distances.tolist(), 5, 1,
             int(round(motion.sensor.max_range * 100)), 5.0, scan_offset(self.site),
             mavlink.MAV_FRAME_GLOBAL)
+
+    def _scans(self) -> np.ndarray:
+        """Every vehicle's range-finder sweep in cm, swept once per simulation time (all
+        vehicles at once, as the in-process simulator sweeps them)."""
+        if self.scan_cache is None or self.scan_cache[0] != self.sim:
+            sensor = self.sc.motion.sensor
+            ranges, _ = scan(self.p, self.v, sensor, self.sc.obstacles)
+            self.scan_cache = (self.sim, ranges_to_cm(ranges[:, :SECTORS], sensor.max_range))
+        return self.scan_cache[1]
 
     def _record(self, t: float) -> None:
         """Positions at the record times, to this process's part of the recording."""
