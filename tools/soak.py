@@ -7,7 +7,9 @@ time (the scenario's duration set to match; five-robots' leader stops at t = 800
 swarm holds there) and samples every process's resident set size (``/proc/PID/status``
 VmRSS) every ``--every`` s. Memory growth is the last sample against the one at
 ``--settle`` s (imports, compilation and the first recording batches done by then);
-the goal is <= 5 % for every process, and no missed deadline.
+the goal is <= 5 % for every process, and no missed deadline. Beside it, the size at
+half-time and the trend (least-squares slope of every sample from ``--settle`` on, MiB
+per hour) tell a step that stays from a rate that goes on.
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT / "tests"), str(ROOT / "tools")]
@@ -78,11 +82,11 @@ def main() -> int:
         return 1
     summary = json.loads((out / "summary.json").read_text())
     rt = summary["swarm"]["realtime"]
-    lines = [f"{args.scenario}, real time at time scale 1, exchange period "
+    lines = [(f"{args.scenario}, real time at time scale 1, exchange period "
              f"{summary['exchange_period']:g} for {args.minutes:g} min "
-             f"({summary['swarm']['wall_time']:.0f} s of wall time in all)", "",
-             f"| process | RSS at {args.settle:g} s (MiB) | RSS at the end (MiB) | growth |",
-             "|---|---|---|---|"]
+             f"({summary['swarm']['wall_time']:.0f} s of wall time in all)"), "",
+             (f"| process | RSS at {args.settle:g} s (MiB) | at half-time | at the end | growth "
+             "| trend (MiB/h) |"), "|---|---|---|---|---|---|"]
     worst = 0.0
     for name in sorted(samples):
         series = samples[name]
@@ -90,12 +94,18 @@ def main() -> int:
         last = series[-1][1]
         growth = (last - base) / base
         worst = max(worst, growth)
-        lines.append(f"| {name} | {base / 1024:.1f} | {last / 1024:.1f} | {100 * growth:+.1f} % |")
-    lines += ["", f"Deadlines: {rt['missed_deadlines']} missed of {rt['periods']} periods, "
+        settled = np.array([(t, kib) for t, kib in series if t >= args.settle] or series,
+                           dtype=float)
+        half = settled[np.searchsorted(settled[:, 0], (settled[0, 0] + settled[-1, 0]) / 2), 1]
+        trend = np.polyfit(settled[:, 0] / 3600.0, settled[:, 1] / 1024, 1)[0] \
+            if len(settled) > 2 else float("nan")
+        lines.append(f"| {name} | {base / 1024:.1f} | {half / 1024:.1f} | {last / 1024:.1f} | "
+                     f"{100 * growth:+.1f} % | {trend:+.1f} |")
+    lines += ["", (f"Deadlines: {rt['missed_deadlines']} missed of {rt['periods']} periods, "
               f"{rt['overruns']} overruns; latency p50 {rt['latency_ms_p50']} ms, p99 "
-              f"{rt['latency_ms_p99']} ms, max {rt['latency_ms_max']} ms.",
-              f"Goal (growth <= 5 % for every process, no missed deadline): **"
-              f"{'met' if worst <= 0.05 and rt['missed_deadlines'] == 0 else 'not met'}**."]
+              f"{rt['latency_ms_p99']} ms, max {rt['latency_ms_max']} ms."),
+              (f"Goal (growth <= 5 % for every process, no missed deadline): **"
+              f"{'met' if worst <= 0.05 and rt['missed_deadlines'] == 0 else 'not met'}**.")]
     print("\n".join(lines))
     if args.report is not None:
         write_section(args.report, "soak", "\n".join([
