@@ -90,12 +90,11 @@ def main() -> int:
     worst = 0.0
     for name in sorted(samples):
         series = samples[name]
-        base = next((kib for t, kib in series if t >= args.settle), series[0][1])
-        last = series[-1][1]
-        growth = (last - base) / base
-        worst = max(worst, growth)
         settled = np.array([(t, kib) for t, kib in series if t >= args.settle] or series,
                            dtype=float)
+        base, last = settled[0, 1], settled[-1, 1]
+        growth = (last - base) / base
+        worst = max(worst, growth)
         half = settled[np.searchsorted(settled[:, 0], (settled[0, 0] + settled[-1, 0]) / 2), 1]
         trend = np.polyfit(settled[:, 0] / 3600.0, settled[:, 1] / 1024, 1)[0] \
             if len(settled) > 2 else float("nan")
