@@ -2,6 +2,10 @@
 
 ``summary.json`` is deterministic: same scenario and seed, same file. Wall-clock
 figures live in the recording's properties and on the command line only.
+
+The recording module is imported where it is used, not here: importing Rerun starts
+its threads, and a swarm launcher forks its children from a process that must not
+have any (``sitl.swarm``).
 """
 
 from __future__ import annotations
@@ -12,7 +16,6 @@ from pathlib import Path
 
 from . import __version__
 from .metrics import Samples, summarize
-from .recording import RunInfo, read, write
 from .scenario import Scenario, loads, with_overrides
 from .simulate import Trace
 
@@ -58,6 +61,8 @@ class RunFiles:
 def write_run(out_dir: Path, trace: Trace, summary: dict, *, scenario_text: str,
               overrides: dict, mode: str = "simulate", wall_time: float = 0.0) -> RunFiles:
     """Write the recording and ``summary.json`` into ``out_dir`` (created if needed)."""
+    from .recording import RunInfo, write  # not at module level: see the docstring
+
     out_dir.mkdir(parents=True, exist_ok=True)
     rrd = out_dir / f"{trace.scenario.name}.rrd"
     info = RunInfo(trace.scenario.name, scenario_text, overrides, mode, __version__, wall_time)
@@ -80,6 +85,8 @@ def find_recording(path: Path) -> Path:
 
 def summary_from_recording(path: Path) -> dict:
     """Re-derive the summary from a recording alone, with Rerun's reader."""
+    from .recording import read
+
     recorded = read(find_recording(path))
     props = recorded.properties
     scenario = with_overrides(loads(props["scenario_toml"], source=f"{path} (embedded)"),
