@@ -337,8 +337,10 @@ class Plant:
     def _handle(self, vehicle: Vehicle, message, peer, now: float):
         kind = message.get_type()
         streams = vehicle.peers.get(peer)
-        if streams is None:
+        if streams is None:  # a new peer hears who it talks to now, not up to 1 s later
             streams = vehicle.peers[peer] = Streams()
+            streams.once.add(mavlink.MAVLINK_MSG_ID_HEARTBEAT)
+            self.requests_pending = True
         if kind == "COMMAND_LONG" and message.target_system in (0, vehicle.index + 1):
             out = [self._send(vehicle, self._command(vehicle, message, now, streams), peer)]
             for _vehicle, text in self.notices:  # why it was refused, as autopilots say it
