@@ -152,6 +152,10 @@ def _parser() -> argparse.ArgumentParser:
                        help="real time: restart an agent process or the channel emulator "
                             "that dies, up to K times each; it rejoins the running swarm "
                             "(default 0: a part that dies stops the run)")
+    swarm.add_argument("--start-method", choices=["fork", "exec"],
+                       help="fork each child from the launcher, which has its modules and "
+                            "kernel loaded (default on Linux: seconds faster), or exec a "
+                            "fresh interpreter for each")
     swarm.add_argument("--no-progress", action="store_true")
     swarm.set_defaults(handler=_swarm)
 
@@ -241,7 +245,8 @@ def _swarm(args: argparse.Namespace) -> int:
                          jitter=args.jitter, duplicate=args.duplicate,
                          keep_parts=args.keep_parts,
                          agents_per_process=args.agents_per_process,
-                         on_ground=args.on_ground, key=args.key, respawn=args.respawn)
+                         on_ground=args.on_ground, key=args.key, respawn=args.respawn,
+                         **({"start_method": args.start_method} if args.start_method else {}))
     if args.require_signing and args.key is None:
         print("chaoslink swarm: signing is required (--require-signing) but no key was given "
               "(fix: --key FILE; chaoslink keygen FILE makes one)", file=sys.stderr)
@@ -324,13 +329,14 @@ class _progress:
 
         self.bar = Progress(TextColumn("{task.description}"), BarColumn(),
                             TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(),
-                            console=self.console, transient=True)
+                            console=self.console, transient=True,
+                            auto_refresh=False)  # no thread: `swarm` forks its children
         self.bar.start()
         # the first chunk of a first run includes compiling the numba kernel
         self.task = self.bar.add_task(f"{self.label} (a first run compiles the kernel, ~20 s)",
                                       total=1.0)
         return lambda done, total: self.bar.update(self.task, completed=done / total,
-                                                   description=self.label)
+                                                   description=self.label, refresh=True)
 
     def __exit__(self, *exc) -> None:
         if self.enabled:

@@ -11,7 +11,9 @@ duplicate system ids or ports already taken, prints the connection table, starts
              (``agents_per_process`` > 1: consecutive agents share one process, each
              still its own sysid and its own two links)
 
-and supervises them: the medium reports its progress on stdout; the run ends when
+(forked from the launcher on Linux, which has their modules imported and the kernel
+loaded: :mod:`sitl.spawn`; ``start_method="exec"``: as fresh interpreters) and
+supervises them: the medium reports its progress on stdout; the run ends when
 the medium and every agent have finished (then the plant is stopped). Ctrl-C or
 SIGTERM stops every child (SIGTERM, then SIGKILL after a grace period); a child that
 dies stops the others and the launcher exits non-zero naming it; children set
@@ -44,6 +46,7 @@ from pathlib import Path
 from chaoslink.errors import ChaoslinkError
 from chaoslink.transport import PARENT_ENV
 from sitl.plant import port_of
+from sitl.spawn import DEFAULT_START_METHOD, Forked, can_fork
 
 HOST = "127.0.0.1"
 BASE_PORT = 14560       # vehicle i: BASE_PORT + 10 i (ArduPilot's SITL instance stride)
@@ -169,7 +172,8 @@ class Child:
     name: str
     argv: list[str]
     log: Path
-    process: subprocess.Popen | None = None
+    process: subprocess.Popen | Forked | None = None
+    start_method: str = ""  # how it was started: "fork" or "exec"
     finished: bool = False
     restarts: int = 0
 
@@ -197,6 +201,7 @@ class Options:
     on_ground: bool = False
     key: str | None = None  # a signing key file: every link of the run MAVLink 2 signed
     respawn: int = 0  # real time: restarts allowed per agent process and for the emulator
+    start_method: str = DEFAULT_START_METHOD  # "fork" from the warmed launcher, or "exec"
 
 
 @dataclass
@@ -302,7 +307,7 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
             "--stats", str(parts / "agent-{id}.json")], logs / f"agent-{first}.log"))
     started = time.monotonic()
     supervisor = _Supervisor(children, options.stall_timeout, progress, options.respawn,
-                             notice)
+                             notice, fork=_forks(options.start_method, notice))
     try:
         supervisor.run()
     except SwarmError as exc:  # stopped, or a part died: keep what was recorded
@@ -326,6 +331,15 @@ def agent_groups(the_plan: Plan, per_process: int) -> list[tuple[Slot, ...]]:
     return [slots[k:k + per_process] for k in range(0, len(slots), per_process)]
 
 
+def _forks(start_method: str, notice: Callable[[str], None] | None) -> bool:
+    if start_method not in ("fork", "exec"):
+        raise SwarmError(f"--start-method {start_method}: fork or exec")
+    why = can_fork() if start_method == "fork" else None
+    if why is not None and notice is not None:
+        notice(f"children start as fresh interpreters (exec), not forked: {why}")
+    return start_method == "fork" and why is None
+
+
 def _warm_kernel(scenario) -> None:
     """Compile (or load from numba's cache) the steps every agent runs, once, here:
     N agents compiling at once on a small machine would each take the full time."""
@@ -342,8 +356,9 @@ class _Supervisor:
 
     def __init__(self, children: list[Child], stall_timeout: float,
                  progress: Callable[[int, int], None] | None, respawn: int = 0,
-                 notice: Callable[[str], None] | None = None) -> None:
+                 notice: Callable[[str], None] | None = None, *, fork: bool = False) -> None:
         self.children, self.stall_timeout, self.progress = children, stall_timeout, progress
+        self.fork = fork
         self.respawn, self.notice = respawn, notice or (lambda text: print(text,
                                                                            file=sys.stderr))
         self.restarts: list[dict] = []
@@ -366,14 +381,21 @@ class _Supervisor:
                 signal.signal(sig, handler)
 
     def _start(self, child: Child) -> None:
-        child.process = subprocess.Popen(
-            child.argv, stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE if child.name == "medium" else subprocess.DEVNULL,
-            stderr=open(child.log, "ab" if child.restarts else "wb"),  # noqa: SIM115  the
-            start_new_session=True,  # child owns it; no preexec_fn: we may have threads
-            env={**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid())})
-        if child.name == "medium":
-            os.set_blocking(child.process.stdout.fileno(), False)
+        medium, env = child.name == "medium", {PARENT_ENV: str(os.getpid())}
+        child.start_method = "fork" if self.fork else "exec"
+        if self.fork:  # sitl.spawn: seconds faster than a fresh interpreter
+            child.process = Forked(child.argv, log=child.log, append=child.restarts > 0,
+                                   pipe_stdout=medium, env=env)
+        else:
+            with open(child.log, "ab" if child.restarts else "wb") as log:
+                child.process = subprocess.Popen(
+                    child.argv, stdin=subprocess.DEVNULL,
+                    stdout=subprocess.PIPE if medium else subprocess.DEVNULL, stderr=log,
+                    start_new_session=True,  # no preexec_fn: we may have threads
+                    env={**os.environ, "PYTHONUNBUFFERED": "1", **env})
+            if medium:
+                os.set_blocking(child.process.stdout.fileno(), False)
+        if medium:
             self.buffer = b""
 
     def _restart(self, child: Child, code: int) -> None:
@@ -555,6 +577,7 @@ def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_
                            "medium_link": s.medium_link} for s in the_plan.vehicles],
         "medium_port": the_plan.medium_port,
         "agent_processes": len(agent_groups(the_plan, options.agents_per_process)),
+        "start_method": sorted({c.start_method for c in children}),
         "tlogs": sorted(p.name for p in out.glob("*.tlog")),
         "restarts": restarts or [], "gaps": summary.pop("gaps", []),
     }

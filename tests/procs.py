@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from sitl.spawn import argv_of
+
 
 def children(pid: int) -> list[int]:
     """The processes whose parent is ``pid``."""
@@ -26,8 +28,7 @@ def pids(marker: str, *words: str) -> list[int]:
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
             try:
-                argv = [a.decode(errors="replace")
-                        for a in (entry / "cmdline").read_bytes().split(b"\0")]
+                argv = argv_of((entry / "cmdline").read_bytes())
             except OSError:
                 continue
             if any(marker in a for a in argv) and all(w in argv for w in words):

@@ -25,6 +25,7 @@ from chaoslink.recording import _columns, _series, read
 from chaoslink.runs import build_summary, load_scenario
 from chaoslink.simulate import simulate
 from sitl import swarm as sw
+from sitl.spawn import argv_of
 
 CLI = [sys.executable, "-m", "chaoslink.cli"]
 # each test its own ports (CI may run several suites on one host: keep clear of 14560)
@@ -77,6 +78,7 @@ def test_five_robots_through_the_swarm_meets_the_papers_thresholds(full_run):
     assert s["event_recall"] >= 0.9 and s["event_false_max_per_agent"] <= 1
     assert "progress" not in result.stdout and "sync time" in result.stdout
     assert s["mode"] == s["swarm"]["clock"] == "lockstep"
+    assert s["swarm"]["start_method"] == ["fork"]  # forked from the launcher (sitl.spawn)
     assert s["swarm"]["periods"] == 40001  # t = 0 … 800 every 0.02
 
 
@@ -230,7 +232,7 @@ def _start(tmp_path, *extra, processes=7):
 
 
 def _name_of(pid: int) -> str:
-    return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    return " ".join(argv_of(Path(f"/proc/{pid}/cmdline").read_bytes())) + " "
 
 
 def _kept(out: Path, stderr: str) -> dict[int, int]:
@@ -248,13 +250,15 @@ def _kept(out: Path, stderr: str) -> dict[int, int]:
     return {i: len(_series(columns, f"/vehicles/{i}/sigma", out)[0]) for i in range(5)}
 
 
-@pytest.mark.parametrize("per_process, processes, name", [(1, 7, "agent 2"),
-                                                          (2, 5, "agents 2-3")])
-def test_a_dead_child_stops_the_swarm_and_is_named(tmp_path, per_process, processes, name):
+@pytest.mark.parametrize("per_process, processes, name, start", [
+    (1, 7, "agent 2", "fork"), (2, 5, "agents 2-3", "exec")])
+def test_a_dead_child_stops_the_swarm_and_is_named(tmp_path, per_process, processes, name,
+                                                   start):
     """SIGKILL to an agent: the others are stopped, the launcher names it, and what was
-    recorded is kept: the killed agent's last half second at most is lost."""
+    recorded is kept: the killed agent's last half second at most is lost. Children forked
+    from the launcher (the default) or started as fresh interpreters."""
     process, kids = _start(tmp_path, "--agents-per-process", str(per_process),
-                           processes=processes)
+                           "--start-method", start, processes=processes)
     victim = next(k for k in kids if "--id 2 " in _name_of(k))
     os.kill(victim, signal.SIGKILL)
     _, stderr = process.communicate(timeout=60)
@@ -268,13 +272,15 @@ def test_a_dead_child_stops_the_swarm_and_is_named(tmp_path, per_process, proces
 
 def test_agents_sharing_a_process_fly_the_same_run(tmp_path):
     """Two agents per process (three agent processes for five vehicles): each is still its
-    own MAVLink identity with its own tlog, and the run is the in-process one."""
+    own MAVLink identity with its own tlog, and the run is the in-process one. (Started as
+    fresh interpreters, ``--start-method exec``: the full run forks, and gives it too.)"""
     overrides = {"duration": 20.0, "coupling": "sampled", "exchange_period": 0.05}
     result = _swarm("static-five", "--duration", "20", "--exchange-period", "0.05",
-                    "--agents-per-process", "2", "--out", str(tmp_path))
+                    "--agents-per-process", "2", "--start-method", "exec",
+                    "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr[-3000:]
     s = json.loads((tmp_path / "summary.json").read_text())
-    assert s["swarm"]["agent_processes"] == 3
+    assert s["swarm"]["agent_processes"] == 3 and s["swarm"]["start_method"] == ["exec"]
     assert s["swarm"]["tlogs"] == [f"vehicle-{i}.tlog" for i in range(5)]
     samples = read(tmp_path / "static-five.rrd").samples
     trace = simulate(load_scenario("static-five", overrides))

@@ -30,6 +30,8 @@ sys.path[:0] = [str(ROOT / "tests"), str(ROOT / "tools")]
 from procs import children
 from report import REPORT, write_section
 
+from sitl.spawn import argv_of
+
 
 def rss_kib(pid: int) -> int | None:
     try:
@@ -43,11 +45,11 @@ def rss_kib(pid: int) -> int | None:
 
 def name_of(pid: int) -> str:
     try:
-        argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        argv = argv_of(Path(f"/proc/{pid}/cmdline").read_bytes())
     except OSError:
         return "?"
-    module = argv[argv.index(b"-m") + 1].decode() if b"-m" in argv else "?"
-    ident = argv[argv.index(b"--id") + 1].decode() if b"--id" in argv else ""
+    module = argv[argv.index("-m") + 1] if "-m" in argv else "?"
+    ident = argv[argv.index("--id") + 1] if "--id" in argv else ""
     return {"sitl.plant": "plant", "sitl.medium": "medium"}.get(module, f"agent {ident}")
 
 
