@@ -286,16 +286,30 @@ class Part:
     ``add`` only buffers: the service calls :meth:`idle` when it has sent what it had
     to send (its timer), so building columns (milliseconds for a batch) never sits
     between a datagram in and the answer out.
+
+    Every ``rotate`` batches the part goes on in a new file (``NAME.1.rrd``, …, as a
+    restarted process's part): Rerun (0.41) keeps an index entry of every chunk of an
+    open ``.rrd`` in memory for the file's footer, about 3.6 KiB a batch, until the file
+    is closed; a long real-time run (the plant sends 1.5 batches a second) grew ~20 MiB
+    an hour with one file (``tools/soak.py``). The same stream saves to the next file: a
+    new stream per file would leak its threads (rerun-io/rerun#2116, open).
     """
 
     def __init__(self, path: str | Path, recording_id: str, *, batch: int = 50,
-                 max_age: float = 0.5) -> None:
-        self.path, self.batch, self.max_age = free_path(Path(path)), batch, max_age
+                 max_age: float = 0.5, rotate: int = 500) -> None:
+        self.first, self.batch, self.max_age, self.rotate = Path(path), batch, max_age, rotate
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id,
                                       send_properties=False)
-        self.rec.save(str(self.path))
+        self.files: list[Path] = []
+        self._next_file()
         self.rows: list[tuple] = []
         self.oldest: float | None = None  # when the oldest unsent row was added
+
+    def _next_file(self) -> None:
+        self.path = free_path(self.first)
+        self.rec.save(str(self.path))  # the previous file's sink is closed, footer and all
+        self.files.append(self.path)
+        self.sent = 0  # batches in this file
 
     def add(self, t: float, *values: Any) -> None:
         if not self.rows:
@@ -319,7 +333,12 @@ class Part:
             columns = list(zip(*self.rows))
             self.rows = []
             self.emit(np.array(columns[0], dtype=float), *columns[1:])
-        self.rec.flush(timeout_sec=1e38 if wait else 0.0)
+            self.sent += 1
+        if self.sent >= self.rotate:
+            self.rec.flush(timeout_sec=1e38)  # all of it in this file before the next
+            self._next_file()
+        else:
+            self.rec.flush(timeout_sec=1e38 if wait else 0.0)
 
     def warm(self, *row: Any) -> None:
         """Run one row through the logging path into a throwaway in-memory stream: the

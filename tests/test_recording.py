@@ -95,3 +95,32 @@ def test_the_default_blueprint_renders_in_the_viewer(run_dir, tmp_path):
     spec.loader.exec_module(tool)
     shot = tool.screenshot(next(run_dir.glob("*.rrd")), tmp_path / "shot.png", "1400x900")
     assert tool.colour_bins(shot) >= 5
+
+
+def test_a_part_goes_on_in_a_new_file_every_rotate_batches_and_loses_no_row(tmp_path):
+    """A long run's part is several files (Rerun holds an open file's chunk index in
+    memory: chaoslink.recording.Part): every row is in one of them, once, in order, all
+    under the run's recording id."""
+    from rerun.chunk import RrdReader
+
+    from chaoslink.recording import AgentPart, _columns, _series
+
+    part = AgentPart(tmp_path / "agent-2.rrd", "rid-1", 2, batch=4, rotate=3)
+    times = np.arange(50) * 0.1
+    for t in times:
+        part.add(t, np.array([t, 2 * t, 3 * t]), 1.0 + t, 0.5)
+        part.idle()
+    part.close()
+    names = sorted(p.name for p in tmp_path.glob("*.rrd"))
+    assert names == ["agent-2.1.rrd", "agent-2.2.rrd", "agent-2.3.rrd", "agent-2.4.rrd",
+                     "agent-2.rrd"] and [p.name for p in part.files] == \
+        ["agent-2.rrd", *names[:4]]  # 13 batches: 3, 3, 3, 3, 1 (the last, on close)
+    chunks = []
+    for path in part.files:
+        reader = RrdReader(str(path))
+        (store,) = reader.recordings()
+        assert store.recording_id == "rid-1"
+        chunks.extend(reader.stream(store=store).to_chunks())
+    got_t, sigma = _series(_columns(chunks), "/vehicles/2/sigma", tmp_path)
+    np.testing.assert_allclose(got_t / 1e9, times)
+    np.testing.assert_allclose(sigma, 1.0 + times)
