@@ -111,8 +111,8 @@ def lines_of(results: list[dict], args) -> list[str]:
             out += [(f"**Agent 2 killed** (`{r['command']}`, then `kill -9` of agent 2): its "
                     f"samples stop at t = {gap['from']:g} and start again at t = "
                     f"{gap['to']:g} ({down:.1f} time units, {down / args.time_scale:.1f} s of "
-                    "wall time: a new Python process, its imports, its vehicle's arming and "
-                    f"mode handshake). Its σ is back within 2 %: {back}.")]
+                    "wall time: a new process, forked from the launcher, and its vehicle's "
+                    f"arming and mode handshake). Its σ is back within 2 %: {back}.")]
         else:
             holds = sum(f["holds"] for f in r["failsafe"])
             losses = sum(f["mode_losses"] for f in r["failsafe"])
