@@ -25,6 +25,7 @@ when it cannot fork or is told to (``--start-method exec``).
 from __future__ import annotations
 
 import atexit
+import gc
 import importlib
 import io
 import logging
@@ -78,6 +79,7 @@ class Forked:
                       0o644)
         sys.stdout.flush()
         sys.stderr.flush()
+        gc.freeze()  # the child's first collection skips all it inherits (gc docs: fork)
         pid = os.fork()
         if pid == 0:
             _become(main, module, args, argv, theirs, err, env,
