@@ -43,6 +43,8 @@ def _positive_int(text: str) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
+    from sitl.spawn import START_METHODS  # standard library only: cheap to import
+
     parser = argparse.ArgumentParser(
         prog="chaoslink",
         description="Topology identification of mobile swarms by adaptive synchronization "
@@ -152,7 +154,7 @@ def _parser() -> argparse.ArgumentParser:
                        help="real time: restart an agent process or the channel emulator "
                             "that dies, up to K times each; it rejoins the running swarm "
                             "(default 0: a part that dies stops the run)")
-    swarm.add_argument("--start-method", choices=["fork", "exec"],
+    swarm.add_argument("--start-method", choices=START_METHODS,
                        help="fork each child from the launcher, which has its modules and "
                             "kernel loaded (default on Linux: seconds faster), or exec a "
                             "fresh interpreter for each")

@@ -334,7 +334,7 @@ class Part:
             self.rows = []
             self.emit(np.array(columns[0], dtype=float), *columns[1:])
             self.sent += 1
-        if self.sent >= self.rotate:
+        if self.sent >= self.rotate and not wait:  # (wait: closing; no next file)
             self.rec.flush(timeout_sec=1e38)  # all of it in this file before the next
             self._next_file()
         else:

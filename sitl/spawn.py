@@ -66,7 +66,7 @@ class Forked:
     the supervisor uses (``pid``, ``poll``, ``wait``, ``send_signal``, ``kill``,
     ``stdout``)."""
 
-    _pipes: ClassVar[set[int]] = set()  # our ends of earlier children's pipes: no child inherits them
+    _pipes: ClassVar[set[int]] = set()  # our ends of earlier children's pipes: not inherited
 
     def __init__(self, argv: list[str], *, log: Path, append: bool, pipe_stdout: bool,
                  env: dict[str, str]) -> None:
@@ -99,9 +99,11 @@ class Forked:
         return self.returncode
 
     def wait(self, timeout: float | None = None) -> int:
-        if timeout is None and self.returncode is None:
-            self._reaped(os.waitpid(self.pid, 0)[1])
-        deadline = None if timeout is None else time.monotonic() + timeout
+        if timeout is None:
+            if self.returncode is None:
+                self._reaped(os.waitpid(self.pid, 0)[1])
+            return self.returncode
+        deadline = time.monotonic() + timeout
         while self.poll() is None:
             if time.monotonic() >= deadline:
                 raise subprocess.TimeoutExpired(self.args, timeout)
@@ -127,11 +129,11 @@ class _Pipe(io.FileIO):
 
     def __init__(self, fd: int) -> None:
         super().__init__(fd, "rb")
-        self.fd = fd
         os.set_blocking(fd, False)
 
     def close(self) -> None:
-        Forked._pipes.discard(self.fd)
+        if not self.closed:
+            Forked._pipes.discard(self.fileno())
         super().close()
 
 

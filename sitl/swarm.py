@@ -46,7 +46,7 @@ from pathlib import Path
 from chaoslink.errors import ChaoslinkError
 from chaoslink.transport import PARENT_ENV
 from sitl.plant import port_of
-from sitl.spawn import DEFAULT_START_METHOD, Forked, can_fork
+from sitl.spawn import DEFAULT_START_METHOD, START_METHODS, Forked, can_fork
 
 HOST = "127.0.0.1"
 BASE_PORT = 14560       # vehicle i: BASE_PORT + 10 i (ArduPilot's SITL instance stride)
@@ -332,8 +332,8 @@ def agent_groups(the_plan: Plan, per_process: int) -> list[tuple[Slot, ...]]:
 
 
 def _forks(start_method: str, notice: Callable[[str], None] | None) -> bool:
-    if start_method not in ("fork", "exec"):
-        raise SwarmError(f"--start-method {start_method}: fork or exec")
+    if start_method not in START_METHODS:
+        raise SwarmError(f"--start-method {start_method}: one of {', '.join(START_METHODS)}")
     why = can_fork() if start_method == "fork" else None
     if why is not None and notice is not None:
         notice(f"children start as fresh interpreters (exec), not forked: {why}")

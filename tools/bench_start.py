@@ -11,7 +11,8 @@ median of
   guided mode);
 * *total*: the launcher's whole run, to its exit (the run itself, the emulator's
   linger, merging the recording parts and the summary included);
-* CPU seconds of the launcher and all its children (user + system; the launcher waits for its children, so ``os.times`` counts them);
+* CPU seconds of the launcher and all its children (user + system; the launcher waits
+  for its children, so ``os.times`` counts them);
 
 and the ratios exec / fork. Ports from 26500 (``--base-port``).
 """
