@@ -617,7 +617,7 @@ class Agent:
         safety = self.sc.safety
         limit = safety.max_accel if safety is not None and safety.max_accel is not None \
             else 1.0
-        return float(-np.clip(up, -limit, limit)) + 0.0  # + 0.0: never -0.0 on the wire
+        return -min(max(float(up), -limit), limit) + 0.0  # + 0.0: never -0.0 on the wire
 
     # ------------------------------------------------------------------ chaos link
 
@@ -830,8 +830,7 @@ class Agent:
             self.state = "done"
             return self.farewell()
         K.chaos_steps(self.prm, self.x, self.m, self.n, r_held, self.k_ex)
-        if not (np.all(np.isfinite(self.x)) and np.all(np.isfinite(self.m))
-                and np.all(np.isfinite(self.n))) or np.abs(self.x).max() > CHAOS_LIMIT:
+        if not _bounded(self.x, self.m, self.n):
             # as chaoslink simulate stops: by name (beyond CHAOS_LIMIT no link carries it:
             # it would go on as dropped "bad values", a diverged run in disguise)
             t = (k + 1) * self.period
@@ -876,6 +875,14 @@ class Agent:
             if link == "vehicle":
                 self._log(data)
         return out
+
+
+def _bounded(x: np.ndarray, m: np.ndarray, n: np.ndarray) -> bool:
+    """One agent's oscillator state finite and within CHAOS_LIMIT, its estimator finite
+    (Python floats: a few NumPy reductions of three numbers cost more than the period's
+    integration)."""
+    return all(abs(v) <= CHAOS_LIMIT for v in x.ravel().tolist()) and \
+        all(math.isfinite(v) for v in (*m.tolist(), *n.tolist()))  # NaN: never <= the limit
 
 
 def _prune(store: dict, k: int) -> None:

@@ -118,6 +118,7 @@ class Medium:
         self.vehicle_endpoints = [Endpoint(MEDIUM_SYSID, 1,
                                            signing=signing_for(self.key, 1 + i, self.clock))
                                   for i in range(self.count)]
+        self.vehicle_links = {f"vehicle-{i}": i for i in range(self.count)}  # link → vehicle
         self.agent_peer: dict[int, object] = {}
         self.h: dict[tuple[int, int], tuple[float, float]] = {}
         self.positions: dict[tuple[int, int], np.ndarray] = {}
@@ -166,7 +167,7 @@ class Medium:
             for message in self.agents_endpoint.receive(data):
                 out.extend(self._from_agent(message, peer, now))
         else:
-            index = int(link.split("-")[1])
+            index = self.vehicle_links[link]
             for message in self.vehicle_endpoints[index].receive(data):
                 self._from_vehicle(index, message)
         out.extend(self._lockstep(now) if self.lockstep else self._realtime(now))
@@ -277,10 +278,10 @@ class Medium:
                     self.waiting_since = now
                 break
             self.waiting_since = None
-            p = self._local([self.positions[(i, self.tick)] for i in range(self.count)])
+            fixes = [self.positions[(i, self.tick)] for i in range(self.count)]
             h = np.array([self.h[(i, self.tick)][0] for i in range(self.count)])
             sigma = np.array([self.h[(i, self.tick)][1] for i in range(self.count)])
-            out.extend(self._exchange(self.tick, p, h, sigma))
+            out.extend(self._exchange(self.tick, fixes, h, sigma))
             for i in range(self.count):
                 self.h.pop((i, self.tick - WINDOW), None)
                 self.positions.pop((i, self.tick - 1), None)
@@ -319,8 +320,8 @@ class Medium:
                 h[i], sigma[i] = sample
             if len(self.latest_position) < self.count:
                 continue  # no fix from some vehicle yet: nothing to compute r from
-            p = self._local([self.latest_position[i] for i in range(self.count)])
-            out.extend(self._exchange(k, p, h, sigma))
+            fixes = [self.latest_position[i] for i in range(self.count)]
+            out.extend(self._exchange(k, fixes, h, sigma))
             for i in range(self.count):
                 self.h.pop((i, k - WINDOW), None)
             for old in [t for t in self.samples_in if t <= k - WINDOW]:
@@ -335,13 +336,20 @@ class Medium:
         lat, lon, alt = (np.array(column, dtype=np.int64) for column in zip(*fixes))
         return from_global(lat, lon, alt, ex.site_of(self.scenario))
 
-    def _exchange(self, tick: int, p: np.ndarray, h: np.ndarray, sigma: np.ndarray):
-        """One period: r for every agent (with faults), sent; the period recorded."""
+    def _exchange(self, tick: int, fixes: list, h: np.ndarray, sigma: np.ndarray):
+        """One period: r for every agent (with faults), sent; the period recorded.
+
+        The fixes become positions only where something uses them (moving gains, the
+        relay, a recorded period): a static swarm's gains are fixed."""
         sc = self.scenario
         t = tick * self.period
+        relaying = self.setup.kind == "formation" or sc.identification is not None
+        recording = self.recorder is not None and tick % self.rec_ticks == 0
+        p = self._local(fixes) if self.setup.moving or relaying or recording else None
         beta = (self.setup.noise[(tick * self.k_ex) // self.setup.noise_every]
                 if self.setup.noise is not None else None)
-        h_used = self._uplink(tick, h) if self.faults.any() else h
+        faulty = self.faults.any()
+        h_used = self._uplink(tick, h) if faulty else h
         if self.setup.moving:
             r, a = ex.medium_signal(p, h_used, sc, beta)
         else:
@@ -355,27 +363,27 @@ class Medium:
                                   f"beyond {CHAOS_LIMIT:g} (vehicles almost on top of each "
                                   "other for the path loss d^-tau? diverging oscillators?)",
                                   t=t, agent=i)
-        relay = ex.medium_relay(p, sigma) if (self.setup.kind == "formation"
-                                             or sc.identification is not None) else None
+        relay = ex.medium_relay(p, sigma) if relaying else None
         out = []
         for i in range(self.count):
             value = r[i]
-            if self.faults.any() and self._draw(tick, i, -1) < self.faults.loss:
+            if faulty and self._draw(tick, i, -1) < self.faults.loss:
                 self.stats[i].downlink_lost += 1
                 value = self.held_r[i]
             self.held_r[i] = value
             message = chaos_rx(i, t, value, None if relay is None else relay.sigma,
                                None if relay is None else relay.bearings[i])
             data = self.agents_endpoint.encode(message)
-            self.sent_for(i)[tick] = message
-            self.sent_for(i).pop(tick - WINDOW, None)
+            sent = self.sent_for(i)
+            sent[tick] = message
+            sent.pop(tick - WINDOW, None)
             self.stats[i].downlink_sent += 1
             out.append(("agents", data, self.agent_peer.get(i)))
-            if self.faults.any() and self._draw(tick, i, -2) < self.faults.duplicate:
+            if faulty and self._draw(tick, i, -2) < self.faults.duplicate:
                 self.stats[i].downlink_duplicated += 1
                 out.append(("agents", data, self.agent_peer.get(i)))
-        if self.recorder is not None and tick % self.rec_ticks == 0:
-            self.recorder.add(t, p.copy(), a.copy(), [s.as_dict() for s in self.stats])
+        if recording:
+            self.recorder.add(t, p, a.copy(), [s.as_dict() for s in self.stats])
         return out
 
     def _uplink(self, tick: int, h: np.ndarray) -> np.ndarray:

@@ -234,6 +234,9 @@ class Plant:
         self.vehicles = [Vehicle(i, row, Endpoint(i + 1, 1, signing=signing_for(key, 0, clock)),
                                  adapter) for row, i in enumerate(self.hosted)]
         self.by_index = {vehicle.index: vehicle for vehicle in self.vehicles}
+        self.by_link = {self.link(vehicle.index): vehicle for vehicle in self.vehicles}
+        self.sim_streams = [m for m in SIM_STREAMS  # the range finder: where obstacles are
+                            if m != mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE or self.kind == "leader"]
         self.on_ground = on_ground
         for vehicle in self.vehicles:  # on the ground: PX4 in HOLD, ArduPilot in STABILIZE
             # (Copter) or MANUAL (Rover), both mode 0
@@ -268,8 +271,7 @@ class Plant:
         return self.done_flag
 
     def on_datagram(self, link: str, data: bytes, peer, now: float):
-        index = int(link.split("-")[1])
-        vehicle = self.by_index[index]
+        vehicle = self.by_link[link]
         out = self._climbs(now)
         if self.started and not self.lockstep:  # what arrives now applies from now on
             out.extend(self._advance_realtime(now))
@@ -324,7 +326,7 @@ class Plant:
         elif not self.started and now >= self.next_idle:
             self.next_idle = now + IDLE_STREAM
             for vehicle in self.vehicles:
-                for msg_id in self._sim_streams():
+                for msg_id in self.sim_streams:
                     wanted = [peer for peer, streams in vehicle.peers.items()
                               if self._interval(streams, msg_id) is not None]
                     if wanted:
@@ -618,10 +620,6 @@ class Plant:
 
     # ------------------------------------------------------------------ messages out
 
-    def _sim_streams(self) -> list[int]:
-        return [m for m in SIM_STREAMS
-                if m != mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE or self.kind == "leader"]
-
     def _interval(self, streams: Streams, msg_id: int) -> float | None:
         """A peer's interval for ``msg_id``: its own, else the personality's default."""
         if msg_id in streams.intervals:
@@ -634,19 +632,20 @@ class Plant:
         A message goes out encoded once (one sequence number on the vehicle's port).
         """
         out = []
+        sim = self.sim
         for vehicle in self.vehicles:
-            for msg_id in self._sim_streams():
+            link = self.link(vehicle.index)
+            for msg_id in self.sim_streams:
                 due_to = []
                 for peer, streams in vehicle.peers.items():
                     interval = self._interval(streams, msg_id)
-                    if interval is not None and self.sim + 1e-9 >= streams.next_due.get(msg_id,
-                                                                                         0.0):
-                        streams.next_due[msg_id] = self.sim + interval
+                    if interval is not None and sim + 1e-9 >= streams.next_due.get(msg_id, 0.0):
+                        streams.next_due[msg_id] = sim + interval
                         due_to.append(peer)
                 if due_to:
                     message = self._message(vehicle, msg_id)
-                    data = self._send(vehicle, message)[1]
-                    out.extend((self.link(vehicle.index), data, peer) for peer in due_to)
+                    data = vehicle.endpoint.encode(message)
+                    out.extend((link, data, peer) for peer in due_to)
                     if self.lockstep:
                         history = vehicle.history
                         history[(msg_id, int(round(self.sim * 1e3)))] = message

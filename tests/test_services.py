@@ -261,6 +261,19 @@ def test_copters_on_the_ground_take_off_where_their_autopilot_takes_it_then_fly(
     assert np.array_equal(x, trace.x)
 
 
+@pytest.mark.parametrize("where, value, ok", [
+    ("x", 3.0, True), ("x", -1e6, True), ("x", 1.0000001e6, False), ("x", np.nan, False),
+    ("x", -np.inf, False), ("m", np.nan, False), ("m", 1e300, True), ("n", np.inf, False)])
+def test_an_agents_state_check_catches_every_kind_of_divergence(where, value, ok):
+    """The per-period check that stops a diverged agent by name (Python floats, not NumPy
+    reductions: it runs every period): NaN and inf anywhere, |x| beyond CHAOS_LIMIT."""
+    from chaoslink.agent import _bounded
+
+    state = {"x": np.array([[0.5, -2.0, 0.1]]), "m": np.array([32.0]), "n": np.array([1.0])}
+    state[where].flat[-1] = value
+    assert _bounded(state["x"], state["m"], state["n"]) is ok
+
+
 def test_a_hovering_vehicle_is_held_at_the_sites_altitude_by_the_vertical_setpoint():
     from pymavlink.dialects.v20 import common as mavlink
 
