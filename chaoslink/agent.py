@@ -83,6 +83,7 @@ from .protocol import (
     PROBE,
     RX,
     Endpoint,
+    chaos_bye,
     chaos_tx,
     finite_values,
     is_chaos,
@@ -828,7 +829,8 @@ class Agent:
         _prune(self.signal, min(k, self.motion_tick))
         if k >= self.ticks_total:
             self.state = "done"
-            return self.farewell()
+            bye = ("medium", self.medium_link.encode(chaos_bye(self.i, k * self.period)), None)
+            return [*self.farewell(), bye]
         K.chaos_steps(self.prm, self.x, self.m, self.n, r_held, self.k_ex)
         if not _bounded(self.x, self.m, self.n):
             # as chaoslink simulate stops: by name (beyond CHAOS_LIMIT no link carries it:

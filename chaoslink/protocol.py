@@ -45,7 +45,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from .errors import ChaoslinkError
 
-TX, RX, PROBE = b"CL_TX", b"CL_RX", b"CL_PROBE"
+TX, RX, PROBE, BYE = b"CL_TX", b"CL_RX", b"CL_PROBE", b"CL_BYE"
 FLOATS = 58  # DEBUG_FLOAT_ARRAY data length
 MAX_DATAGRAM = 2048
 
@@ -247,6 +247,12 @@ def chaos_tx(agent: int, t: float, h: float, sigma: float, sigma_valid: bool = T
     data = [0.0] * FLOATS
     data[0], data[1], data[2] = float(h), float(sigma), 1.0 if sigma_valid else 0.0
     return ChaosArray(time_us(t), TX, agent, data)
+
+
+def chaos_bye(agent: int, t: float) -> Message:
+    """An agent's last word on the chaos link: it has r for its last period and is gone
+    (the emulator need not wait for repeats of what it sent last)."""
+    return ChaosArray(time_us(t), BYE, agent, [0.0] * FLOATS)
 
 
 def chaos_rx(agent: int, t: float, r: float, sigma: np.ndarray | None = None,

@@ -39,6 +39,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from chaoslink import exchange as ex
 from chaoslink.errors import SimulationError
 from chaoslink.protocol import (
+    BYE,
     CHAOS_LIMIT,
     PROBE,
     TX,
@@ -60,7 +61,8 @@ UNWANTED = tuple((m, -1.0) for m in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                                      mavlink.MAVLINK_MSG_ID_ATTITUDE,
                                      mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE))
 WINDOW = 64  # periods of samples, fixes and replies kept (for holds and resends)
-LINGER = 1.0  # s the medium stays after the last period, answering repeated CL_TX
+LINGER = 1.0  # s the medium stays after the last period, answering repeated CL_TX,
+# unless every agent has said CL_BYE (it has its last r: nobody is left to answer)
 
 
 @dataclass(frozen=True)
@@ -120,6 +122,7 @@ class Medium:
                                   for i in range(self.count)]
         self.vehicle_links = {f"vehicle-{i}": i for i in range(self.count)}  # link → vehicle
         self.agent_peer: dict[int, object] = {}
+        self.byes: set[int] = set()  # agents that have their last r and are gone
         self.h: dict[tuple[int, int], tuple[float, float]] = {}
         self.positions: dict[tuple[int, int], np.ndarray] = {}
         self.latest_position: dict[int, np.ndarray] = {}
@@ -157,8 +160,10 @@ class Medium:
         return self.next_hello
 
     def done(self) -> bool:
-        """Finished, and past the linger in which lost last replies are still answered."""
-        return self.finished and self.now > self.finished_at + LINGER
+        """Finished, and past the linger in which lost last replies are still answered, or
+        every agent has said CL_BYE (a lost one: the linger)."""
+        return self.finished and (self.now > self.finished_at + LINGER
+                                  or len(self.byes) == self.count)
 
     def on_datagram(self, link: str, data: bytes, peer, now: float):
         self.now = now
@@ -198,11 +203,14 @@ class Medium:
         if is_chaos(message, PROBE):  # a preflight: the path must carry it both ways
             self.probes += 1
             return [("agents", self.agents_endpoint.encode(probe_echo(message)), peer)]
-        if not is_chaos(message, TX):
+        if not (is_chaos(message, TX) or is_chaos(message, BYE)):
             return []
         agent = int(message.array_id)
         if not 0 <= agent < self.count:
             self.agents_endpoint.drops["unknown_agent"] += 1
+            return []
+        if is_chaos(message, BYE):
+            self.byes.add(agent)
             return []
         if not finite_values(message, 2):  # (σ may be 0, or < 0 unclamped: its sign is free)
             self.stats[agent].bad_values += 1

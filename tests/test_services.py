@@ -261,6 +261,29 @@ def test_copters_on_the_ground_take_off_where_their_autopilot_takes_it_then_fly(
     assert np.array_equal(x, trace.x)
 
 
+def test_the_emulator_ends_once_every_agent_said_bye_and_lingers_when_a_bye_is_lost():
+    """An agent with its last r says CL_BYE; with every bye in, nobody is left to ask for
+    a lost reply again and the emulator ends at once instead of lingering LINGER s. A
+    lost bye costs only the linger."""
+    from sitl.medium import LINGER
+
+    scenario = load_scenario("static-five", {"duration": 2.0, "coupling": "sampled",
+                                             "exchange_period": 0.05})
+    bus, _, medium, _ = _swarm(scenario)
+    bus.run(medium.done, max_time=bus.now + 10)
+    assert medium.byes == set(range(5))
+    assert medium.done() and bus.now - medium.finished_at < 0.01
+
+    def lose_a_bye(src, dst, data):
+        return not (src == ("agent3", "medium") and b"CL_BYE" in data)
+
+    bus, _, medium, agents = _swarm(scenario, tap=lose_a_bye)
+    assert all(a.done() for a in agents) and medium.finished and not medium.done()
+    bus.run(medium.done, max_time=bus.now + 10)
+    assert medium.byes == {0, 1, 2, 4}
+    assert medium.done() and bus.now - medium.finished_at > LINGER
+
+
 @pytest.mark.parametrize("where, value, ok", [
     ("x", 3.0, True), ("x", -1e6, True), ("x", 1.0000001e6, False), ("x", np.nan, False),
     ("x", -np.inf, False), ("m", np.nan, False), ("m", 1e300, True), ("n", np.inf, False)])
