@@ -142,6 +142,8 @@ class Medium:
         self.fixes_in: dict[int, int] = {}     # tick → vehicles' fixes received
         self.first_arrival: dict[int, float] = {}  # real time: tick → first sample's arrival
         self.late_samples = 0      # samples that came after their period was relayed
+        self.ahead: dict[int, int] = {}  # real time: agent → its latest period beyond WINDOW
+        self.skipped_periods = 0   # real time: periods never relayed, the emulator behind
         self.held_periods = 0      # periods relayed with some agent's sample held
         self._wait = 0.5 * self.period / self.time_scale  # s a period waits for stragglers
         self.hold = ex.hold_periods(self.period)  # then a silent agent's H is 0
@@ -222,6 +224,8 @@ class Medium:
             log.info("joins the running swarm at t = %g", tick * self.period)
         if tick > self.tick + WINDOW:  # not a period of this run: kept, it would grow
             self.agents_endpoint.drops["out_of_window"] += 1  # without bound
+            if not self.lockstep:
+                self._catch_up(agent, tick)
             return []
         self.agent_peer[agent] = peer
         key = (agent, tick)
@@ -242,6 +246,28 @@ class Medium:
         self.h[key] = (float(message.data[0]), float(message.data[1]))
         self.samples_in[tick] = self.samples_in.get(tick, 0) + 1
         return []
+
+    def _catch_up(self, agent: int, tick: int) -> None:
+        """Real time: more than WINDOW periods behind most agents (an overloaded machine,
+        a paused process), the emulator would drop everything they send from now on and
+        never relay again. When more than half of them are that far ahead it skips to the
+        earliest period they are all at, counted (``skipped_periods``), and goes on from
+        there; one agent alone (a stray or a forged stamp) cannot move its clock."""
+        self.ahead[agent] = tick
+        self.ahead = {i: k for i, k in self.ahead.items() if k > self.tick + WINDOW}
+        if 2 * len(self.ahead) <= self.count:
+            return
+        target = min(self.ahead.values())
+        log.warning("%d periods behind the agents: skipping to t = %g", target - self.tick,
+                    target * self.period)
+        self.skipped_periods += target - self.tick
+        self.tick = target
+        self.ahead.clear()
+        self.first_arrival = {k: v for k, v in self.first_arrival.items() if k >= target}
+        self.h = {key: v for key, v in self.h.items() if key[1] >= target - WINDOW}
+        self.samples_in = {k: v for k, v in self.samples_in.items() if k >= target - WINDOW}
+        if self.tick > self.ticks_total:
+            self.finished, self.finished_at = True, self.now
 
     def sent_for(self, agent: int) -> dict:
         """The CL_RX messages sent to ``agent`` for recent periods (for resending)."""
@@ -456,6 +482,7 @@ class Medium:
                "ticks": self.tick, "faults": vars(self.faults), "probes": self.probes}
         if not self.lockstep:
             out["late_samples"], out["held_periods"] = self.late_samples, self.held_periods
+            out["skipped_periods"] = self.skipped_periods
         return out
 
 

@@ -521,7 +521,8 @@ def realtime_figures(agents: list[dict], channel: dict) -> dict:
             "periods_without_r": sum(a.get("unheld", 0) for a in agents),
             "overruns": sum(a["overruns"] for a in agents),
             "late_samples": channel.get("late_samples", 0),
-            "held_periods": channel.get("held_periods", 0)}
+            "held_periods": channel.get("held_periods", 0),
+            "skipped_periods": channel.get("skipped_periods", 0)}
 
 
 def _salvage(scenario, scenario_arg: str, overrides: dict, out: Path, recording_id: str,
@@ -560,13 +561,15 @@ def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_
     info = RunInfo(scenario.name, source_text(scenario_arg), overrides, clock, __version__,
                    wall)
     parts = sorted((out / "parts").glob("*.rrd"))
+    channel = json.loads((out / "channel.json").read_text(encoding="utf-8"))
+    # a restarted process, or an emulator that skipped periods it fell behind on, leaves
+    # spans some signal has no samples for
+    gaps = bool(restarts) or channel.get("skipped_periods", 0) > 0
     unreadable = merge_parts(rrd, recording_id, scenario, parts, info, clock=clock,
-                             personality=options.personality, backend="swarm",
-                             gaps=bool(restarts))
+                             personality=options.personality, backend="swarm", gaps=gaps)
     if unreadable:
         raise SwarmError(f"recording parts could not be read: {', '.join(unreadable)}")
     summary = summary_from_recording(rrd)
-    channel = json.loads((out / "channel.json").read_text(encoding="utf-8"))
     summary["swarm"] = {
         "clock": clock, "time_scale": options.time_scale if options.realtime else None,
         "personality": options.personality, "wall_time": round(wall, 3),

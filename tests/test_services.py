@@ -6,6 +6,7 @@ rule); the real-process version of this is tests/test_swarm.py.
 
 import collections
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -314,6 +315,110 @@ def test_a_hovering_vehicle_is_held_at_the_sites_altitude_by_the_vertical_setpoi
     assert agent._hold_altitude() == -1.0  # clipped to the acceleration limit
     agent.heartbeat = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GROUND_ROVER, 12, 0, 0, 0, 3)
     assert agent._hold_altitude() == 0.0  # a rover has no altitude to hold
+
+
+def test_a_real_time_emulator_left_far_behind_skips_to_the_agents_and_goes_on():
+    """The emulator hears nothing for 4 s (80 periods: an overloaded machine, a paused
+    process) while the agents fly on their clock. Their samples are then more than
+    WINDOW periods ahead of it; rather than dropping them for ever (a stalled swarm), it
+    skips to their period, counts what it skipped, and relays again to the end."""
+    from sitl.medium import WINDOW
+
+    scenario = load_scenario("static-five", {"duration": 12.0, "coupling": "sampled",
+                                             "exchange_period": 0.05, "record_interval": 0.5})
+    deaf: list[float] = []  # when the emulator stopped hearing the agents
+    bus = Bus()
+
+    def pause(src, dst, data):
+        if dst == ("medium", "agents") and bus.services["medium"].tick >= 20:
+            deaf.append(deaf[0] if deaf else bus.now)
+            return not deaf[0] <= bus.now < deaf[0] + 4.0
+        return True
+
+    bus, _, medium, agents = _swarm(scenario, "px4", lockstep=False, max_time=120.0,
+                                    step=0.01, tap=pause, bus=bus)
+    assert medium.finished and all(a.done() for a in agents)
+    assert WINDOW < medium.skipped_periods <= 80
+    assert medium.summary()["skipped_periods"] == medium.skipped_periods
+    resumed = deaf[0] + 4.0
+    assert all(a.last_r_wall > resumed + 1.0 for a in agents)  # r again, after the gap
+
+
+def test_periods_an_emulator_skipped_are_a_gap_in_the_merged_recording(tmp_path):
+    """The far-behind case with every part recording: the channel has no samples for the
+    periods it skipped, which merging with ``gaps`` (as the launcher does when the
+    emulator reports skipped periods) keeps whole and marks; without it the parts do
+    not line up (the 20-vehicle, 100 Hz benchmark failed so before)."""
+    import uuid
+
+    from chaoslink.errors import RecordingError
+    from chaoslink.recording import (
+        AgentPart,
+        ChannelPart,
+        PlantPart,
+        RunInfo,
+        merge_parts,
+    )
+    from chaoslink.recording import read as read_recording
+
+    scenario = load_scenario("static-five", {"duration": 12.0, "coupling": "sampled",
+                                             "exchange_period": 0.05, "record_interval": 0.5})
+    rid = str(uuid.uuid4())
+    parts = tmp_path / "parts"
+    parts.mkdir()
+    plant = Plant(scenario, lockstep=False, clock_start=0.0)
+    plant.recorder = PlantPart(parts / "plant.rrd", rid, indices=plant.hosted)
+    medium = Medium(scenario, lockstep=False, recorder=ChannelPart(parts / "medium.rrd", rid))
+    agents = [Agent(scenario, i, lockstep=False, part=AgentPart(parts / f"agent-{i}.rrd", rid, i))
+              for i in range(5)]
+    bus, deaf = Bus(), []
+
+    def pause(src, dst, data):
+        if dst == ("medium", "agents") and medium.tick >= 20:
+            deaf.append(deaf[0] if deaf else bus.now)
+            return not deaf[0] <= bus.now < deaf[0] + 4.0
+        return True
+
+    bus.tap = pause
+    bus.swarm(plant, medium, agents)
+    bus.run(lambda: all(a.done() for a in agents) and medium.finished, max_time=120.0,
+            step=0.01)
+    assert medium.skipped_periods > 0
+    for part in [plant.recorder, medium.recorder, *(a.part for a in agents)]:
+        part.close()
+    files = sorted(parts.glob("*.rrd"))
+    info = RunInfo("static-five", "", {}, "realtime", "test")
+    with pytest.raises(RecordingError, match="is not sampled like"):
+        merge_parts(tmp_path / "whole.rrd", rid, scenario, files, info)
+    merge_parts(tmp_path / "run.rrd", rid, scenario, files, info, gaps=True)
+    run = read_recording(tmp_path / "run.rrd")
+    [gap] = [g for g in json.loads(run.properties["gaps"]) if g["signal"] == "channel"]
+    skipped = medium.skipped_periods * 0.05
+    assert gap["to"] - gap["from"] == pytest.approx(skipped, abs=1.0)
+    assert np.all(np.isfinite(run.samples.sigma)) and run.samples.t[-1] >= 11.0
+
+
+def test_one_agent_far_ahead_cannot_move_the_emulators_clock_more_than_half_can():
+    from chaoslink.protocol import Endpoint, chaos_tx
+    from sitl.medium import WINDOW
+
+    scenario = load_scenario("static-five", {"duration": 60.0, "coupling": "sampled",
+                                             "exchange_period": 0.05})
+    medium = Medium(scenario, lockstep=False)
+    links = [Endpoint(i + 1, 191) for i in range(5)]
+
+    def sample(i, tick):
+        data = links[i].encode(chaos_tx(i, tick * 0.05, 0.5, 1.0))
+        medium.on_datagram("agents", data, ("127.0.0.1", 9000 + i), 1.0)
+
+    for i in range(5):
+        sample(i, 0)
+    far = WINDOW + 10
+    sample(2, far)  # a stray stamp (or a forged one): dropped, the clock stays
+    sample(3, far + 1)
+    assert medium.tick == 0 and medium.agents_endpoint.drops["out_of_window"] == 2
+    sample(4, far + 2)  # three of five far ahead: the emulator is the one behind
+    assert medium.tick == far and medium.skipped_periods == far
 
 
 def test_real_time_runs_on_the_swarms_clock_not_on_a_vehicle_booted_long_ago():
