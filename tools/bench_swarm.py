@@ -16,7 +16,9 @@
    does that; a limit that did not would be no limit).
 3. Real time: N vehicles at an exchange rate (100 Hz: exchange period = dt = 0.01, time
    scale 1): agent → emulator → agent latency p50/p99 over every period of every agent,
-   and the periods whose r was not in by its deadline (half a period of grace).
+   and the periods whose r was not in by its deadline (half a period of grace);
+   held: periods relayed with a sample held; skipped: periods the emulator, left
+   behind, never relayed.
 
 Medians over ``--repeats`` for 1 and 2 (interleaved, so a noisy neighbour hits both).
 """
@@ -274,7 +276,7 @@ def main() -> int:
               "agent → medium → agent latency over every period of every agent; a missed "
               "deadline is a period whose r was not in half a period after it was due")
         print(f"{'N':>4} {'Hz':>5} {'agents/proc':>11} {'p50 ms':>8} {'p99 ms':>8} "
-              f"{'max ms':>8} {'missed':>14} {'overruns':>9} {'held':>6}")
+              f"{'max ms':>8} {'missed':>14} {'overruns':>9} {'held':>6} {'skipped':>8}")
         for spec in args.realtime:
             count, _, rest = spec.partition("@")
             rate, _, per = rest.partition("x")
@@ -287,7 +289,8 @@ def main() -> int:
             missed = f"{rt['missed_deadlines']}/{rt['periods']}"
             print(f"{count:>4} {rate:>5} {per:>11} {rt['latency_ms_p50']:>8.2f} "
                   f"{rt['latency_ms_p99']:>8.2f} {rt['latency_ms_max']:>8.2f} {missed:>14} "
-                  f"{rt['overruns']:>9} {rt['held_periods']:>6}", flush=True)
+                  f"{rt['overruns']:>9} {rt['held_periods']:>6} {rt['skipped_periods']:>8}",
+                  flush=True)
     return 0
 
 
