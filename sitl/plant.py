@@ -236,7 +236,8 @@ class Plant:
         self.by_index = {vehicle.index: vehicle for vehicle in self.vehicles}
         self.by_link = {self.link(vehicle.index): vehicle for vehicle in self.vehicles}
         self.sim_streams = [m for m in SIM_STREAMS  # the range finder: where obstacles are
-                            if m != mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE or self.kind == "leader"]
+                            if m != mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE
+                            or self.kind == "leader"]
         self.on_ground = on_ground
         for vehicle in self.vehicles:  # on the ground: PX4 in HOLD, ArduPilot in STABILIZE
             # (Copter) or MANUAL (Rover), both mode 0
