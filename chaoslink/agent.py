@@ -62,11 +62,11 @@ from __future__ import annotations
 
 import argparse
 import json
-from array import array
 import logging
 import math
 import struct
 import time
+from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -883,8 +883,8 @@ def _bounded(x: np.ndarray, m: np.ndarray, n: np.ndarray) -> bool:
     """One agent's oscillator state finite and within CHAOS_LIMIT, its estimator finite
     (Python floats: a few NumPy reductions of three numbers cost more than the period's
     integration)."""
-    return all(abs(v) <= CHAOS_LIMIT for v in x.ravel().tolist()) and \
-        all(math.isfinite(v) for v in (*m.tolist(), *n.tolist()))  # NaN: never <= the limit
+    return plausible(*x.ravel().tolist(), limit=CHAOS_LIMIT) and \
+        plausible(*m.tolist(), *n.tolist(), limit=math.inf)
 
 
 def _prune(store: dict, k: int) -> None:

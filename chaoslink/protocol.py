@@ -293,7 +293,12 @@ def time_us(t: float) -> int:
 
 
 def is_chaos(message: Message, name: bytes) -> bool:
-    return message.get_type() == "DEBUG_FLOAT_ARRAY" and _name(message) == name
+    return chaos_name(message) == name
+
+
+def chaos_name(message: Message) -> bytes | None:
+    """A chaos message's name (``TX``, ``RX``, …), or None for any other message."""
+    return _name(message) if message.get_type() == "DEBUG_FLOAT_ARRAY" else None
 
 
 def _name(message: Message) -> bytes:

@@ -44,9 +44,9 @@ from chaoslink.protocol import (
     PROBE,
     TX,
     Endpoint,
+    chaos_name,
     chaos_rx,
     finite_values,
-    is_chaos,
     probe_echo,
     signing_for,
 )
@@ -114,6 +114,7 @@ class Medium:
         self.period = self.k_ex * sc.dt
         self.ticks_total = self.setup.n_steps // self.k_ex
         self.rec_ticks = max(1, self.setup.record_every // self.k_ex)
+        self.relaying = self.setup.kind == "formation" or sc.identification is not None
         self.tick = 0
         self.agents_endpoint = Endpoint(MEDIUM_SYSID, 1,
                                         signing=signing_for(self.key, 0, self.clock))
@@ -202,16 +203,17 @@ class Medium:
     # ------------------------------------------------------------------ in
 
     def _from_agent(self, message, peer, now: float):
-        if is_chaos(message, PROBE):  # a preflight: the path must carry it both ways
+        name = chaos_name(message)
+        if name == PROBE:  # a preflight: the path must carry it both ways
             self.probes += 1
             return [("agents", self.agents_endpoint.encode(probe_echo(message)), peer)]
-        if not (is_chaos(message, TX) or is_chaos(message, BYE)):
+        if name not in (TX, BYE):
             return []
         agent = int(message.array_id)
         if not 0 <= agent < self.count:
             self.agents_endpoint.drops["unknown_agent"] += 1
             return []
-        if is_chaos(message, BYE):
+        if name == BYE:
             self.byes.add(agent)
             return []
         if not finite_values(message, 2):  # (σ may be 0, or < 0 unclamped: its sign is free)
@@ -377,9 +379,8 @@ class Medium:
         relay, a recorded period): a static swarm's gains are fixed."""
         sc = self.scenario
         t = tick * self.period
-        relaying = self.setup.kind == "formation" or sc.identification is not None
         recording = self.recorder is not None and tick % self.rec_ticks == 0
-        p = self._local(fixes) if self.setup.moving or relaying or recording else None
+        p = self._local(fixes) if self.setup.moving or self.relaying or recording else None
         beta = (self.setup.noise[(tick * self.k_ex) // self.setup.noise_every]
                 if self.setup.noise is not None else None)
         faulty = self.faults.any()
@@ -397,7 +398,7 @@ class Medium:
                                   f"beyond {CHAOS_LIMIT:g} (vehicles almost on top of each "
                                   "other for the path loss d^-tau? diverging oscillators?)",
                                   t=t, agent=i)
-        relay = ex.medium_relay(p, sigma) if relaying else None
+        relay = ex.medium_relay(p, sigma) if self.relaying else None
         out = []
         for i in range(self.count):
             value = r[i]

@@ -233,7 +233,6 @@ class Plant:
                              "ground already)")
         self.vehicles = [Vehicle(i, row, Endpoint(i + 1, 1, signing=signing_for(key, 0, clock)),
                                  adapter) for row, i in enumerate(self.hosted)]
-        self.by_index = {vehicle.index: vehicle for vehicle in self.vehicles}
         self.by_link = {self.link(vehicle.index): vehicle for vehicle in self.vehicles}
         self.sim_streams = [m for m in SIM_STREAMS  # the range finder: where obstacles are
                             if m != mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE

@@ -317,6 +317,22 @@ def test_a_hovering_vehicle_is_held_at_the_sites_altitude_by_the_vertical_setpoi
     assert agent._hold_altitude() == 0.0  # a rover has no altitude to hold
 
 
+class Deaf:
+    """A bus tap: from the emulator's period ``after`` on, it hears no agent for
+    ``seconds`` of the bus's clock (an overloaded machine, a paused process)."""
+
+    def __init__(self, bus: Bus, after: int = 20, seconds: float = 4.0) -> None:
+        self.bus, self.after, self.seconds = bus, after, seconds
+        self.since: float | None = None  # when it stopped hearing them
+
+    def __call__(self, src, dst, data) -> bool:
+        if dst != ("medium", "agents") or self.bus.services["medium"].tick < self.after:
+            return True
+        if self.since is None:
+            self.since = self.bus.now
+        return not self.since <= self.bus.now < self.since + self.seconds
+
+
 def test_a_real_time_emulator_left_far_behind_skips_to_the_agents_and_goes_on():
     """The emulator hears nothing for 4 s (80 periods: an overloaded machine, a paused
     process) while the agents fly on their clock. Their samples are then more than
@@ -326,21 +342,14 @@ def test_a_real_time_emulator_left_far_behind_skips_to_the_agents_and_goes_on():
 
     scenario = load_scenario("static-five", {"duration": 12.0, "coupling": "sampled",
                                              "exchange_period": 0.05, "record_interval": 0.5})
-    deaf: list[float] = []  # when the emulator stopped hearing the agents
     bus = Bus()
-
-    def pause(src, dst, data):
-        if dst == ("medium", "agents") and bus.services["medium"].tick >= 20:
-            deaf.append(deaf[0] if deaf else bus.now)
-            return not deaf[0] <= bus.now < deaf[0] + 4.0
-        return True
-
+    deaf = Deaf(bus)
     bus, _, medium, agents = _swarm(scenario, "px4", lockstep=False, max_time=120.0,
-                                    step=0.01, tap=pause, bus=bus)
+                                    step=0.01, tap=deaf, bus=bus)
     assert medium.finished and all(a.done() for a in agents)
     assert WINDOW < medium.skipped_periods <= 80
     assert medium.summary()["skipped_periods"] == medium.skipped_periods
-    resumed = deaf[0] + 4.0
+    resumed = deaf.since + deaf.seconds
     assert all(a.last_r_wall > resumed + 1.0 for a in agents)  # r again, after the gap
 
 
@@ -371,15 +380,8 @@ def test_periods_an_emulator_skipped_are_a_gap_in_the_merged_recording(tmp_path)
     medium = Medium(scenario, lockstep=False, recorder=ChannelPart(parts / "medium.rrd", rid))
     agents = [Agent(scenario, i, lockstep=False, part=AgentPart(parts / f"agent-{i}.rrd", rid, i))
               for i in range(5)]
-    bus, deaf = Bus(), []
-
-    def pause(src, dst, data):
-        if dst == ("medium", "agents") and medium.tick >= 20:
-            deaf.append(deaf[0] if deaf else bus.now)
-            return not deaf[0] <= bus.now < deaf[0] + 4.0
-        return True
-
-    bus.tap = pause
+    bus = Bus()
+    bus.tap = Deaf(bus)
     bus.swarm(plant, medium, agents)
     bus.run(lambda: all(a.done() for a in agents) and medium.finished, max_time=120.0,
             step=0.01)
