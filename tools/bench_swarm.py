@@ -21,6 +21,9 @@
    behind, never relayed.
 
 Medians over ``--repeats`` for 1 and 2 (interleaved, so a noisy neighbour hits both).
+For both it also prints the CPU time per period of each part (user + system, every
+thread of its process, from period 50 on): the machine's two cores are what both are
+bound by, so the ratio of the rates is close to the inverse ratio of these.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import selectors
 import socket
 import statistics
@@ -37,7 +41,15 @@ import tempfile
 import time
 from pathlib import Path
 
+ROOT = Path(__file__).resolve().parent.parent
+sys.path[:0] = [str(ROOT / "tests")]
+
+from procs import children
+
+from sitl.spawn import argv_of
+
 HOST = "127.0.0.1"
+TICKS = os.sysconf("SC_CLK_TCK")
 # ports below Linux's ephemeral range (32768-60999): a socket bound to port 0 by one of the
 # processes starting up could otherwise take a vehicle's port before the plant binds it
 
@@ -89,13 +101,54 @@ def swarm_rate(scenario: Path, periods: int, base_port: int, out: Path,
     duration = duration if duration is not None else periods * exchange
     overrides = {"duration": duration, "coupling": "sampled", "exchange_period": exchange}
     marks: list[tuple[float, int]] = []
+    cpu: list[tuple[int, dict[str, float]]] = []  # (period, CPU s of each part) from 50 on
+
+    def progress(tick: int, total: int) -> None:
+        marks.append((time.perf_counter(), tick))
+        if tick >= 50:
+            snapshot = (tick, parts_cpu(os.getpid()))
+            if not cpu:
+                cpu.append(snapshot)
+            elif snapshot[1].keys() >= cpu[0][1].keys():  # every part still there
+                cpu[1:] = [snapshot]
+
     options = sw.Options(realtime=realtime, time_scale=1.0, base_port=base_port,
                          agents_per_process=per_process)
-    result = sw.run(str(scenario), overrides, out, options,
-                    progress=lambda tick, total: marks.append((time.perf_counter(), tick)))
+    result = sw.run(str(scenario), overrides, out, options, progress=progress)
     steady = [(t, k) for t, k in marks if k >= 50]
     (t0, k0), (t1, k1) = steady[0], steady[-1]
-    return {"periods_per_s": (k1 - k0) / (t1 - t0), "summary": result.summary}
+    return {"periods_per_s": (k1 - k0) / (t1 - t0), "summary": result.summary,
+            "cpu_per_period": cpu_per_period(cpu[0], cpu[-1]) if len(cpu) > 1 else None}
+
+
+def parts_cpu(parent: int) -> dict[str, float]:
+    """CPU seconds (user + system, all threads) so far of each swarm part the process
+    ``parent`` started: ``plant``, ``medium``, ``agent 0``, ``agents 0-9`` …"""
+    out = {}
+    for pid in children(parent):
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            argv = argv_of(Path(f"/proc/{pid}/cmdline").read_bytes())
+        except OSError:
+            continue  # gone: it ended
+        if "-m" not in argv:
+            continue
+        module = argv[argv.index("-m") + 1]
+        ids = [argv[i + 1] for i, a in enumerate(argv) if a == "--id"]
+        name = {"sitl.plant": "plant", "sitl.medium": "medium"}.get(
+            module, f"agent {'-'.join(ids[:1] + ids[1:][-1:])}")
+        out[name] = (int(stat[11]) + int(stat[12])) / TICKS
+    return out
+
+
+def cpu_per_period(first: tuple[int, dict], last: tuple[int, dict]) -> dict[str, float]:
+    """µs of CPU per period between two snapshots: plant, medium, agents (all of them)."""
+    (k0, a), (k1, b) = first, last
+    spent = {name: b[name] - a[name] for name in a if name in b}
+    agents = sum(v for name, v in spent.items() if name.startswith("agent"))
+    return {"plant": 1e6 * spent.get("plant", 0.0) / (k1 - k0),
+            "medium": 1e6 * spent.get("medium", 0.0) / (k1 - k0),
+            "agents": 1e6 * agents / (k1 - k0)}
 
 
 # --------------------------------------------------------------------------- 2. the limit
@@ -110,16 +163,20 @@ def limit_rate(count: int, periods: int, base_port: int) -> float:
     assert plant.stdout.readline().strip() == "ready"  # bound before anyone says hello
     medium = subprocess.Popen(me + ["medium", *common], stdout=subprocess.PIPE, text=True)
     assert medium.stdout.readline().strip() == "ready"
-    agents = [subprocess.Popen(me + [f"agent{i}", *common]) for i in range(count)]
+    agents = [subprocess.Popen(me + [f"agent{i}", *common], stdout=subprocess.PIPE, text=True)
+              for i in range(count)]
     try:
-        out, _ = plant.communicate(timeout=300)
-        for p in [medium, *agents]:
-            p.communicate(timeout=60)
+        outs = [p.communicate(timeout=300 if p is plant else 60)[0]
+                for p in [plant, medium, *agents]]
     finally:
         for p in [plant, medium, *agents]:
             if p.poll() is None:
                 p.kill()
-    return float(out.split()[-1])
+    cpu = [float(out.split("cpu")[-1]) for out in outs]  # each: "cpu SECONDS", last
+    per = 1e6 / (periods - 50)
+    return {"periods_per_s": float(outs[0].split()[0]),
+            "cpu_per_period": {"plant": per * cpu[0], "medium": per * cpu[1],
+                               "agents": per * sum(cpu[2:])}}
 
 
 def _role(role: str, count: int, periods: int, base_port: int, medium_port: int) -> None:
@@ -152,7 +209,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
         started = None
         for k in range(periods + 1):
             if k == 50:
-                started = time.perf_counter()
+                started, cpu = time.perf_counter(), time.process_time()
             for i in range(count):
                 socks[i].sendto(mavlink.MAVLink_local_position_ned_message(
                     k * 50, 1.0, 2.0, -10.0, 0.0, 0.0, 0.0).pack(mavs[i]), agents[i])
@@ -168,6 +225,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                     got += sum(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
                                for m in decode(mavs[key.data], data))
         print((periods - 50) / (time.perf_counter() - started), flush=True)
+        print("cpu", time.process_time() - cpu, flush=True)
     elif role == "medium":
         agents_sock = _bound(medium_port)
         vehicle_socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(count)]
@@ -183,6 +241,8 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
         addr: dict[int, tuple] = {}
         tx, fixes = {}, {}
         for k in range(periods + 1):
+            if k == 50:
+                cpu = time.process_time()
             while sum(1 for i in range(count) if (i, k) in tx) < count or \
                     sum(1 for i in range(count) if (i, k) in fixes) < count:
                 for key, _ in sel.select():
@@ -196,6 +256,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
             for i in range(count):
                 agents_sock.sendto(ChaosArray(
                     k * 50_000, b"CL_RX", i, rx_data).pack(mav), addr[i])
+        print("cpu", time.process_time() - cpu, flush=True)
     else:
         i = int(role[5:])
         mav = endpoint(i + 1)
@@ -213,7 +274,10 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
         sel.register(medium, selectors.EVENT_READ)
         telemetry, signal = set(), set()
         motion, chaos = 0, 0  # as the agent: the setpoint of period k needs the position
+        cpu = None
         while chaos < periods:  # of t_k, the sample for t_(k+1) needs r_k; motion leads by 1
+            if cpu is None and chaos >= 50:
+                cpu = time.process_time()
             for key, _ in sel.select():
                 data, _ = key.fileobj.recvfrom(2048)
                 for m in decode(mav, data):
@@ -230,6 +294,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                 medium.sendto(ChaosArray(
                     (chaos + 1) * 50_000, b"CL_TX", i, tx_data).pack(mav), medium_addr)
                 chaos += 1
+        print("cpu", time.process_time() - cpu, flush=True)
 
 
 def _bound(port: int) -> socket.socket:
@@ -262,15 +327,31 @@ def main() -> int:
     print(f"lockstep, {args.periods} exchange periods (0.05) per run, median of "
           f"{args.repeats}; the limit: the same processes and messages, no dynamics")
     print(f"{'N':>4} {'swarm periods/s':>16} {'limit periods/s':>16} {'ratio':>7}")
+    cpu_rows = []
     for count in args.sizes:
         scenario = ring_scenario(count, work)
         ours, limit = [], []
         for r in range(args.repeats):
             limit.append(limit_rate(count, args.periods, 26000))
-            ours.append(swarm_rate(scenario, args.periods, 24000, work / f"run-{count}-{r}")
-                        ["periods_per_s"])
-        a, b = statistics.median(ours), statistics.median(limit)
+            ours.append(swarm_rate(scenario, args.periods, 24000, work / f"run-{count}-{r}"))
+        a = statistics.median(run["periods_per_s"] for run in ours)
+        b = statistics.median(run["periods_per_s"] for run in limit)
         print(f"{count:>4} {a:>16.1f} {b:>16.1f} {a / b:>7.1%}", flush=True)
+        cpu_rows += [(count, "swarm", a, [run["cpu_per_period"] for run in ours]),
+                     (count, "limit", b, [run["cpu_per_period"] for run in limit])]
+    print("\nCPU per period from period 50 on (µs, user + system of every thread), medians; "
+          "'cores busy': all of it over the period's wall time (2 cores: at most 2.00)")
+    print(f"{'N':>4} {'':>6} {'plant':>8} {'emulator':>9} {'agents':>8} {'per agent':>10} "
+          f"{'all':>8} {'cores busy':>11}")
+    for count, what, rate, runs in cpu_rows:
+        runs = [run for run in runs if run is not None]
+        if not runs:
+            continue
+        plant, medium, agents = (statistics.median(run[k] for run in runs)
+                                 for k in ("plant", "medium", "agents"))
+        total = plant + medium + agents
+        print(f"{count:>4} {what:>6} {plant:>8.0f} {medium:>9.0f} {agents:>8.0f} "
+              f"{agents / count:>10.0f} {total:>8.0f} {total * rate / 1e6:>11.2f}", flush=True)
     if not args.skip_realtime:
         print(f"\nreal time (time scale 1, {args.realtime_duration:g} s each): "
               "agent → medium → agent latency over every period of every agent; a missed "

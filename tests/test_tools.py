@@ -1,0 +1,68 @@
+"""The benchmarks' own measurements: what tools/bench_swarm.py and
+tools/profile_services.py count is what ran (real processes, real /proc)."""
+
+import importlib.util
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+TOOLS = Path(__file__).resolve().parents[1] / "tools"
+BASE_PORT = 22800  # the tests' port scheme: this range is the tools test's
+
+
+def _tool(name: str):
+    spec = importlib.util.spec_from_file_location(f"{name}_tool", TOOLS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_limit_reports_the_rate_and_every_part_s_cpu_per_period():
+    """The bare message pattern in 2 + 2 real processes over UDP: a rate, and CPU per
+    period for plant, emulator and agents that add up to no more than two cores."""
+    result = _tool("bench_swarm").limit_rate(2, 300, BASE_PORT)
+    rate, cpu = result["periods_per_s"], result["cpu_per_period"]
+    assert rate > 10
+    assert set(cpu) == {"plant", "medium", "agents"}
+    assert all(us > 0 for us in cpu.values()), cpu
+    # what four processes spend per period fits in the period's wall time on 2 cores
+    assert sum(cpu.values()) <= 2.2 * 1e6 / rate, (cpu, rate)
+
+
+def test_parts_cpu_names_the_parts_by_their_command_lines_and_counts_their_cpu():
+    bench = _tool("bench_swarm")
+    burn = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.3: pass\n" \
+           "time.sleep(30)"
+    children = [subprocess.Popen([sys.executable, "-c", burn, "-m", module, *ids])
+                for module, ids in [("sitl.plant", []), ("chaoslink.agent", ["--id", "3"]),
+                                    ("chaoslink.agent", ["--id", "4", "--id", "7"])]]
+    try:
+        deadline = time.monotonic() + 20
+        while True:
+            cpu = bench.parts_cpu(os.getpid())
+            if set(cpu) >= {"plant", "agent 3", "agent 4-7"} and \
+                    min(cpu[k] for k in ("plant", "agent 3", "agent 4-7")) >= 0.25:
+                break
+            if time.monotonic() > deadline:
+                pytest.fail(f"parts_cpu saw {cpu}")
+            time.sleep(0.1)
+        assert all(seconds < 5 for seconds in cpu.values()), cpu
+    finally:
+        for child in children:
+            child.kill()
+            child.wait()
+
+
+def test_the_evicted_profile_costs_more_than_the_warm_one(tmp_path):
+    """Caches written over between two services' calls: each service's work per period
+    costs more than with its caches warm (what bench_swarm's processes pay between)."""
+    profile = _tool("profile_services").profile
+    profile(3, 20, tmp_path)  # the kernel's first call (loading it) is no period's cost
+    warm = profile(3, 60, tmp_path)
+    evicted = profile(3, 60, tmp_path, evict=64.0)
+    assert all(evicted[k] > 1.2 * warm[k] for k in ("plant", "medium", "agent")), \
+        (warm, evicted)
