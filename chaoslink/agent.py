@@ -1007,7 +1007,8 @@ def main(argv: list[str] | None = None) -> int:
             prefix = f"{index}:" if several else ""  # one agent: its own links, no group
             transports[f"{prefix}vehicle"] = open_transport(vehicle)
             transports[f"{prefix}medium"] = open_transport(args.medium)
-        serve_process(AgentGroup(agents) if several else agents[0], transports)
+        serve_process(AgentGroup(agents) if several else agents[0], transports,
+                      batch=not args.realtime)  # lockstep: throughput, not promptness
     except TransportError as exc:
         log.error("link lost: %s", exc)
         return 4

@@ -272,11 +272,19 @@ def serve(service: Service, transports: dict[str, Transport], *,
 
 
 def serve_process(service: Service, transports: dict[str, Transport], *,
-                  on_wake: Callable[[], None] | None = None) -> None:
+                  on_wake: Callable[[], None] | None = None, batch: bool = False) -> None:
     """:func:`serve` as a process's main loop: SIGTERM and SIGINT end it cleanly (the
     caller's ``finally`` closes its files), and the set-up's objects are frozen out of
     the garbage collector's way, so no long collection pauses a run. ``on_wake`` runs
-    on every wake-up (progress reports)."""
+    on every wake-up (progress reports).
+
+    ``batch``: the scheduler's batch policy (Linux SCHED_BATCH) for a process whose
+    datagrams need throughput, not a prompt answer (a lockstep agent): woken by one, it
+    waits for the process that sent it to block instead of preempting it, so the plant
+    and the emulator send all of a period's datagrams before the agents run. Where the
+    policy does not exist nothing changes."""
+    if batch:
+        _batch_policy()
     stopping: list[bool] = []
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: stopping.append(True))
@@ -291,6 +299,13 @@ def serve_process(service: Service, transports: dict[str, Transport], *,
         return bool(stopping)
 
     serve(service, transports, stop=stop)
+
+
+def _batch_policy() -> None:
+    try:
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    except (AttributeError, OSError) as exc:  # not Linux, or refused: the default policy
+        log.debug("no batch scheduling policy: %s", exc)
 
 
 def _die_with_parent() -> bool:

@@ -235,6 +235,13 @@ def _name_of(pid: int) -> str:
     return " ".join(argv_of(Path(f"/proc/{pid}/cmdline").read_bytes())) + " "
 
 
+def _part(pid: int) -> str:
+    """``sitl.plant``, ``sitl.medium``, ``chaoslink.agent 3``: which part a child is."""
+    argv = argv_of(Path(f"/proc/{pid}/cmdline").read_bytes())
+    module = argv[argv.index("-m") + 1]
+    return f"{module} {argv[argv.index('--id') + 1]}" if "--id" in argv else module
+
+
 def _kept(out: Path, stderr: str) -> dict[int, int]:
     """A run that was stopped: every tlog reads to its end with stock pymavlink, and the
     parts are merged into one readable recording. Returns σ samples kept per agent."""
@@ -294,6 +301,31 @@ def test_agents_sharing_a_process_fly_the_same_run(tmp_path):
             sources.add((m.get_srcSystem(), m.get_srcComponent()))
         log.close()
         assert sources == {(i + 1, 1), (i + 1, 191)}  # its vehicle and its own agent only
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_lockstep_agents_run_under_the_batch_policy_and_nothing_else_does(tmp_path, mode):
+    """Lockstep: a woken agent does not preempt the plant or the emulator halfway through
+    sending a period's datagrams (SCHED_BATCH: README, Performance). Real time keeps the
+    default policy: there an agent answers at once."""
+    extra = ["--realtime", "--time-scale", "1"] if mode == "realtime" else []
+    process = subprocess.Popen([*CLI, "swarm", "static-five", "--duration", "100000",
+                                "--base-port", str(next(PORTS)), "--out", str(tmp_path),
+                                "--no-progress", *extra],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        tlogs = [tmp_path / f"vehicle-{i}.tlog" for i in range(5)]
+        while not all(t.exists() and t.stat().st_size > 2000 for t in tlogs):
+            assert time.monotonic() < deadline and process.poll() is None, "did not start"
+            time.sleep(0.2)  # every agent in its loop: its tlog grows
+        policies = {_part(k): os.sched_getscheduler(k) for k in children(process.pid)}
+    finally:
+        process.send_signal(signal.SIGTERM)
+        process.communicate(timeout=60)
+    agent = os.SCHED_BATCH if mode == "lockstep" else os.SCHED_OTHER
+    assert policies == {"sitl.plant": os.SCHED_OTHER, "sitl.medium": os.SCHED_OTHER,
+                        **{f"chaoslink.agent {i}": agent for i in range(5)}}, policies
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
