@@ -66,3 +66,15 @@ def test_the_evicted_profile_costs_more_than_the_warm_one(tmp_path):
     evicted = profile(3, 60, tmp_path, evict=64.0)
     assert all(evicted[k] > 1.2 * warm[k] for k in ("plant", "medium", "agent")), \
         (warm, evicted)
+
+
+def test_load_tool_s_limit_table_runs_on_the_benchmark_s_limit():
+    """tools/load.py --limit: the bench's limit for N vehicles beside what real time needs
+    (the tool reads bench_swarm's figures; a change of their shape must not break it)."""
+    out = subprocess.run([sys.executable, str(TOOLS / "load.py"), "--limit", "2"],
+                         capture_output=True, text=True, timeout=300, check=False)
+    assert out.returncode == 0, out.stderr[-2000:]
+    row = next(line for line in out.stdout.splitlines() if line.startswith("| 2 |"))
+    rate = float(row.split("|")[2])
+    assert rate > 100 and "within the limit" in row, row
+    assert "Pack + decode:" in out.stdout

@@ -119,7 +119,8 @@ def limit(args) -> int:
              "|---|---|---|---|"]
     print("\n".join(lines), flush=True)
     for count in args.limit:
-        rate = statistics.median(bench_swarm.limit_rate(count, 1000, 26000) for _ in range(3))
+        rate = statistics.median(bench_swarm.limit_rate(count, 1000, 26000)["periods_per_s"]
+                                 for _ in range(3))
         verdict = "within the limit" if rate >= args.rate else "**beyond the limit**"
         lines.append(f"| {count} | {rate:.1f} | {count * rate:.0f} | {args.rate} periods/s: "
                      f"{verdict} |")
