@@ -123,7 +123,8 @@ def swarm_rate(scenario: Path, periods: int, base_port: int, out: Path,
 
 def parts_cpu(parent: int) -> dict[str, float]:
     """CPU seconds (user + system, all threads) so far of each swarm part the process
-    ``parent`` started: ``plant``, ``medium``, ``agent 0``, ``agents 0-9`` …"""
+    ``parent`` started: ``plant``, ``medium``, ``agent 0``, ``agent 0-9`` (a process of
+    several agents) …"""
     out = {}
     for pid in children(parent):
         try:
@@ -154,8 +155,9 @@ def cpu_per_period(first: tuple[int, dict], last: tuple[int, dict]) -> dict[str,
 # --------------------------------------------------------------------------- 2. the limit
 
 
-def limit_rate(count: int, periods: int, base_port: int) -> float:
-    """Periods per second of the bare message pattern, in N + 2 processes."""
+def limit_rate(count: int, periods: int, base_port: int) -> dict:
+    """Periods per second of the bare message pattern, in N + 2 processes, and the CPU
+    each role spends per period (as :func:`cpu_per_period`)."""
     medium_port = base_port + 10 * count
     common = [str(count), str(periods), str(base_port), str(medium_port)]
     me = [sys.executable, __file__, "--role"]

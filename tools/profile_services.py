@@ -12,8 +12,9 @@ Each size runs twice: warm (one process, its caches hot), and with the caches ev
 (``--evict`` MiB written, untimed, whenever the bus turns from one service to another:
 where, over UDP, another process would have run between the two on this core). The
 default, 64 MiB, is more than all of this machine's caches: every switch starts cold,
-the upper bound of what running as processes can cost; the evicted runs are 200 periods
-(the cost per period does not drift, and writing 64 MiB a switch takes minutes).
+the most the services' own work can cost when they run as processes (which pay their
+system calls and loops on top); the evicted runs are 200 periods (the cost per period
+does not drift, and writing 64 MiB a switch takes minutes).
 """
 
 from __future__ import annotations
