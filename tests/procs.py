@@ -22,6 +22,23 @@ def children(pid: int) -> list[int]:
     return found
 
 
+def part_name(pid: int) -> str | None:
+    """Which part of a swarm a process is, by its command line: ``plant``, ``medium``,
+    ``agent 3``, ``agent 4-7`` (a process of several agents); None for anything else, or
+    a process that is gone."""
+    try:
+        argv = argv_of(Path(f"/proc/{pid}/cmdline").read_bytes())
+    except OSError:
+        return None
+    if "-m" not in argv:
+        return None
+    module = argv[argv.index("-m") + 1]
+    if module in ("sitl.plant", "sitl.medium"):
+        return module.removeprefix("sitl.")
+    ids = [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--id"]
+    return f"agent {'-'.join(ids[:1] + ids[1:][-1:])}" if ids else None
+
+
 def pids(marker: str, *words: str) -> list[int]:
     """The processes whose command line holds ``marker`` and every one of ``words``."""
     found = []

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from procs import children
+from procs import children, part_name
 from pymavlink import mavutil
 from rerun.chunk import RrdReader
 
@@ -235,13 +235,6 @@ def _name_of(pid: int) -> str:
     return " ".join(argv_of(Path(f"/proc/{pid}/cmdline").read_bytes())) + " "
 
 
-def _part(pid: int) -> str:
-    """``sitl.plant``, ``sitl.medium``, ``chaoslink.agent 3``: which part a child is."""
-    argv = argv_of(Path(f"/proc/{pid}/cmdline").read_bytes())
-    module = argv[argv.index("-m") + 1]
-    return f"{module} {argv[argv.index('--id') + 1]}" if "--id" in argv else module
-
-
 def _kept(out: Path, stderr: str) -> dict[int, int]:
     """A run that was stopped: every tlog reads to its end with stock pymavlink, and the
     parts are merged into one readable recording. Returns σ samples kept per agent."""
@@ -319,13 +312,13 @@ def test_lockstep_agents_run_under_the_batch_policy_and_nothing_else_does(tmp_pa
         while not all(t.exists() and t.stat().st_size > 2000 for t in tlogs):
             assert time.monotonic() < deadline and process.poll() is None, "did not start"
             time.sleep(0.2)  # every agent in its loop: its tlog grows
-        policies = {_part(k): os.sched_getscheduler(k) for k in children(process.pid)}
+        policies = {part_name(k): os.sched_getscheduler(k) for k in children(process.pid)}
     finally:
         process.send_signal(signal.SIGTERM)
         process.communicate(timeout=60)
     agent = os.SCHED_BATCH if mode == "lockstep" else os.SCHED_OTHER
-    assert policies == {"sitl.plant": os.SCHED_OTHER, "sitl.medium": os.SCHED_OTHER,
-                        **{f"chaoslink.agent {i}": agent for i in range(5)}}, policies
+    assert policies == {"plant": os.SCHED_OTHER, "medium": os.SCHED_OTHER,
+                        **{f"agent {i}": agent for i in range(5)}}, policies
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])

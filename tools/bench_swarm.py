@@ -44,9 +44,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT / "tests")]
 
-from procs import children
-
-from sitl.spawn import argv_of
+from procs import children, part_name
 
 HOST = "127.0.0.1"
 TICKS = os.sysconf("SC_CLK_TCK")
@@ -123,22 +121,17 @@ def swarm_rate(scenario: Path, periods: int, base_port: int, out: Path,
 
 def parts_cpu(parent: int) -> dict[str, float]:
     """CPU seconds (user + system, all threads) so far of each swarm part the process
-    ``parent`` started: ``plant``, ``medium``, ``agent 0``, ``agent 0-9`` (a process of
-    several agents) …"""
+    ``parent`` started, by :func:`procs.part_name`: ``plant``, ``medium``, ``agent 0``,
+    ``agent 0-9`` (a process of several agents) …"""
     out = {}
     for pid in children(parent):
+        name = part_name(pid)
         try:
             stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-            argv = argv_of(Path(f"/proc/{pid}/cmdline").read_bytes())
         except OSError:
             continue  # gone: it ended
-        if "-m" not in argv:
-            continue
-        module = argv[argv.index("-m") + 1]
-        ids = [argv[i + 1] for i, a in enumerate(argv) if a == "--id"]
-        name = {"sitl.plant": "plant", "sitl.medium": "medium"}.get(
-            module, f"agent {'-'.join(ids[:1] + ids[1:][-1:])}")
-        out[name] = (int(stat[11]) + int(stat[12])) / TICKS
+        if name is not None:
+            out[name] = (int(stat[11]) + int(stat[12])) / TICKS
     return out
 
 

@@ -27,10 +27,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT / "tests"), str(ROOT / "tools")]
 
-from procs import children
+from procs import children, part_name
 from report import REPORT, write_section
-
-from sitl.spawn import argv_of
 
 
 def rss_kib(pid: int) -> int | None:
@@ -41,16 +39,6 @@ def rss_kib(pid: int) -> int | None:
     except OSError:
         return None
     return None
-
-
-def name_of(pid: int) -> str:
-    try:
-        argv = argv_of(Path(f"/proc/{pid}/cmdline").read_bytes())
-    except OSError:
-        return "?"
-    module = argv[argv.index("-m") + 1] if "-m" in argv else "?"
-    ident = argv[argv.index("--id") + 1] if "--id" in argv else ""
-    return {"sitl.plant": "plant", "sitl.medium": "medium"}.get(module, f"agent {ident}")
 
 
 def main() -> int:
@@ -76,7 +64,7 @@ def main() -> int:
         for pid in children(launcher.pid):
             kib = rss_kib(pid)
             if kib is not None:
-                samples.setdefault(name_of(pid), []).append((now, kib))
+                samples.setdefault(part_name(pid) or "?", []).append((now, kib))
         time.sleep(args.every)
     _, stderr = launcher.communicate()
     if launcher.returncode != 0:
