@@ -69,12 +69,16 @@ def test_the_evicted_profile_costs_more_than_the_warm_one(tmp_path):
 
 
 def test_load_tool_s_limit_table_runs_on_the_benchmark_s_limit():
-    """tools/load.py --limit: the bench's limit for N vehicles beside what real time needs
+    """tools/load.py --limit: the bench's limit for N vehicles, one process each and with
+    the agents grouped, beside the swarm grouped the same way and what real time needs
     (the tool reads bench_swarm's figures; a change of their shape must not break it)."""
-    out = subprocess.run([sys.executable, str(TOOLS / "load.py"), "--limit", "2"],
+    out = subprocess.run([sys.executable, str(TOOLS / "load.py"), "--limit", "2", "--periods",
+                          "3000", "--repeats", "1"],
                          capture_output=True, text=True, timeout=300, check=False)
     assert out.returncode == 0, out.stderr[-2000:]
     row = next(line for line in out.stdout.splitlines() if line.startswith("| 2 |"))
-    rate = float(row.split("|")[2])
-    assert rate > 100 and "within the limit" in row, row
+    single, grouped, swarm = (float(cell) for cell in row.split("|")[2:5])
+    assert min(single, grouped) > 100 and swarm > 100, row
+    assert row.split("|")[5].strip() == f"{swarm / grouped:.0%}", row
+    assert "within the swarm's reach" in row, row
     assert "Pack + decode:" in out.stdout

@@ -114,6 +114,9 @@ def swarm_rate(scenario: Path, periods: int, base_port: int, out: Path,
                          agents_per_process=per_process)
     result = sw.run(str(scenario), overrides, out, options, progress=progress)
     steady = [(t, k) for t, k in marks if k >= 50]
+    if len(steady) < 2 or steady[-1][1] == steady[0][1]:
+        raise RuntimeError(f"too short a run to time: {len(steady)} progress reports from "
+                           "period 50 on (one every 0.2 s): more periods")
     (t0, k0), (t1, k1) = steady[0], steady[-1]
     return {"periods_per_s": (k1 - k0) / (t1 - t0), "summary": result.summary,
             "cpu_per_period": cpu_per_period(cpu[0], cpu[-1]) if len(cpu) > 1 else None}
@@ -148,9 +151,10 @@ def cpu_per_period(first: tuple[int, dict], last: tuple[int, dict]) -> dict[str,
 # --------------------------------------------------------------------------- 2. the limit
 
 
-def limit_rate(count: int, periods: int, base_port: int) -> dict:
-    """Periods per second of the bare message pattern, in N + 2 processes, and the CPU
-    each role spends per period (as :func:`cpu_per_period`)."""
+def limit_rate(count: int, periods: int, base_port: int, per_process: int = 1) -> dict:
+    """Periods per second of the bare message pattern, in N + 2 processes (agents
+    ``per_process`` to a process: fewer), and the CPU each role spends per period (as
+    :func:`cpu_per_period`)."""
     medium_port = base_port + 10 * count
     common = [str(count), str(periods), str(base_port), str(medium_port)]
     me = [sys.executable, __file__, "--role"]
@@ -158,8 +162,9 @@ def limit_rate(count: int, periods: int, base_port: int) -> dict:
     assert plant.stdout.readline().strip() == "ready"  # bound before anyone says hello
     medium = subprocess.Popen(me + ["medium", *common], stdout=subprocess.PIPE, text=True)
     assert medium.stdout.readline().strip() == "ready"
-    agents = [subprocess.Popen(me + [f"agent{i}", *common], stdout=subprocess.PIPE, text=True)
-              for i in range(count)]
+    agents = [subprocess.Popen(me + [f"agent{i}+{min(per_process, count - i)}", *common],
+                               stdout=subprocess.PIPE, text=True)
+              for i in range(0, count, per_process)]
     try:
         outs = [p.communicate(timeout=300 if p is plant else 60)[0]
                 for p in [plant, medium, *agents]]
@@ -252,44 +257,74 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                 agents_sock.sendto(ChaosArray(
                     k * 50_000, b"CL_RX", i, rx_data).pack(mav), addr[i])
         print("cpu", time.process_time() - cpu, flush=True)
-    else:
-        i = int(role[5:])
-        mav = endpoint(i + 1)
-        mav.srcComponent = 191
-        vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        medium = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        vehicle.bind((HOST, 0))
-        medium.bind((HOST, 0))
-        vehicle_addr, medium_addr = (HOST, base_port + 10 * i), (HOST, medium_port)
-        vehicle.sendto(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3).pack(mav),
-                       vehicle_addr)
-        medium.sendto(ChaosArray(0, b"CL_TX", i, tx_data).pack(mav), medium_addr)
+    else:  # agentI+K: agents I .. I+K-1, each its own identity and sockets, one loop
+        first, _, many = role[5:].partition("+")
+        agents = [_LimitAgent(i, base_port, medium_port, endpoint(i + 1), tx_data)
+                  for i in range(int(first), int(first) + int(many))]
         sel = selectors.DefaultSelector()
-        sel.register(vehicle, selectors.EVENT_READ)
-        sel.register(medium, selectors.EVENT_READ)
-        telemetry, signal = set(), set()
-        motion, chaos = 0, 0  # as the agent: the setpoint of period k needs the position
-        cpu = None
-        while chaos < periods:  # of t_k, the sample for t_(k+1) needs r_k; motion leads by 1
-            if cpu is None and chaos >= 50:
-                cpu = time.process_time()
+        for agent in agents:
+            sel.register(agent.vehicle, selectors.EVENT_READ, agent)
+            sel.register(agent.medium, selectors.EVENT_READ, agent)
+        cpu, warming, running = None, len(agents), len(agents)  # warming: not yet at 50
+        while running:
             for key, _ in sel.select():
                 data, _ = key.fileobj.recvfrom(2048)
-                for m in decode(mav, data):
-                    if m.get_type() == "LOCAL_POSITION_NED":
-                        telemetry.add(round(m.time_boot_ms / 50))
-                    elif m.get_type() == "DEBUG_FLOAT_ARRAY":
-                        signal.add(round(m.time_usec / 50_000))
-            while motion < periods and motion in telemetry and motion <= chaos + 1:
-                vehicle.sendto(mavlink.MAVLink_set_position_target_local_ned_message(
-                    (motion + 1) * 50, i + 1, 1, 1, 0b110000111111, 0, 0, 0, 0, 0, 0, 0.1, 0.2,
-                    0, 0, 0).pack(mav), vehicle_addr)
-                motion += 1
-            while chaos < periods and chaos in signal:
-                medium.sendto(ChaosArray(
-                    (chaos + 1) * 50_000, b"CL_TX", i, tx_data).pack(mav), medium_addr)
-                chaos += 1
+                agent = key.data
+                for m in decode(agent.mav, data):
+                    agent.on_message(m)
+                before = agent.chaos
+                agent.advance(periods)
+                if before < 50 <= agent.chaos:
+                    warming -= 1
+                    if not warming:
+                        cpu = time.process_time()
+                running -= before < periods <= agent.chaos
         print("cpu", time.process_time() - cpu, flush=True)
+
+
+class _LimitAgent:
+    """One agent of the limit: as the swarm's agent, the setpoint of period k needs the
+    position of t_k, the sample for t_(k+1) needs r_k, and the motion leads by one."""
+
+    def __init__(self, i: int, base_port: int, medium_port: int, mav, tx_data: list) -> None:
+        from pymavlink.dialects.v20 import common as mavlink
+
+        from chaoslink.protocol import ChaosArray
+
+        self.i, self.mav, self.tx_data = i, mav, tx_data
+        self.mavlink, self.ChaosArray = mavlink, ChaosArray
+        mav.srcComponent = 191
+        self.vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.medium = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.vehicle.bind((HOST, 0))
+        self.medium.bind((HOST, 0))
+        self.vehicle_addr, self.medium_addr = (HOST, base_port + 10 * i), (HOST, medium_port)
+        self.vehicle.sendto(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3).pack(mav),
+                            self.vehicle_addr)
+        self.medium.sendto(ChaosArray(0, b"CL_TX", i, tx_data).pack(mav), self.medium_addr)
+        self.telemetry: set[int] = set()
+        self.signal: set[int] = set()
+        self.motion = self.chaos = 0
+
+    def on_message(self, m) -> None:
+        if m.get_type() == "LOCAL_POSITION_NED":
+            self.telemetry.add(round(m.time_boot_ms / 50))
+        elif m.get_type() == "DEBUG_FLOAT_ARRAY":
+            self.signal.add(round(m.time_usec / 50_000))
+
+    def advance(self, periods: int) -> None:
+        i, mav = self.i, self.mav
+        while self.motion < periods and self.motion in self.telemetry and \
+                self.motion <= self.chaos + 1:
+            self.vehicle.sendto(self.mavlink.MAVLink_set_position_target_local_ned_message(
+                (self.motion + 1) * 50, i + 1, 1, 1, 0b110000111111, 0, 0, 0, 0, 0, 0, 0.1,
+                0.2, 0, 0, 0).pack(mav), self.vehicle_addr)
+            self.motion += 1
+        while self.chaos < periods and self.chaos in self.signal:
+            self.medium.sendto(self.ChaosArray(
+                (self.chaos + 1) * 50_000, b"CL_TX", i, self.tx_data).pack(mav),
+                self.medium_addr)
+            self.chaos += 1
 
 
 def _bound(port: int) -> socket.socket:

@@ -2,7 +2,7 @@
 
     python tools/load.py [--rate 100] [--sizes 5 10 15 20 30 40 50] [--duration 30]
                          [--per-process K] [--report]
-    python tools/load.py --limit 20 50 [--report]
+    python tools/load.py --limit 20 50 [--periods 1000] [--repeats 3] [--report]
 
 Each size runs bench_swarm's static ring of N SITL vehicles (``tools/bench_swarm.py``:
 plant, channel emulator and agents as processes over UDP on loopback) for
@@ -13,11 +13,15 @@ missed its deadline (r in by half a period after it was due); overruns (a period
 computed more than a period late: a scheduling hiccup) are reported beside. Sizes are
 tried in order; it stops after the first that does not.
 
-``--limit N ...`` measures instead what no swarm of N can beat here: bench_swarm's limit
-(the swarm's message pattern per period, packed and decoded with pymavlink, over UDP
-between N + 2 processes, with no dynamics, estimator, recording or logs, as fast as the
-lockstep dependencies allow), median of three runs of 1000 periods per N, beside the
-periods per second real time at ``--rate`` needs.
+``--limit N ...`` measures instead what the message pattern alone allows here:
+bench_swarm's limit (the swarm's message pattern per period, packed and decoded with
+pymavlink, over UDP, with no dynamics, estimator, recording or logs, as fast as the
+lockstep dependencies allow) with one process per vehicle and with the agents in two
+processes (``--per-process``), beside the swarm itself in lockstep with its agents in
+the same two processes; medians of ``--repeats`` interleaved runs of ``--periods``
+periods per N, beside the periods per second real time at ``--rate`` needs (a swarm
+that cannot keep that pace even in lockstep, with no deadline to meet, cannot run in
+real time).
 """
 
 from __future__ import annotations
@@ -46,6 +50,9 @@ def main() -> int:
                         "(default: N/2, two agent processes)")
     parser.add_argument("--limit", type=int, nargs="+", metavar="N",
                         help="measure the bare message pattern's limit at these sizes")
+    parser.add_argument("--periods", type=int, default=1000,
+                        help="--limit: lockstep periods per run")
+    parser.add_argument("--repeats", type=int, default=3, help="--limit: runs per figure")
     parser.add_argument("--report", type=Path, nargs="?", const=REPORT)
     args = parser.parse_args()
     if args.limit:
@@ -111,20 +118,54 @@ def codec_costs(repeat: int = 20000) -> list[tuple[str, float, float]]:
     return out
 
 
+def _cpu_row(count: int, what: str, runs: list[dict]) -> str:
+    cpu = [run["cpu_per_period"] for run in runs if run["cpu_per_period"] is not None]
+    if not cpu:
+        return f"| {count} | {what} | - | - | - | - |"
+    part = {k: statistics.median(c[k] for c in cpu) for k in ("plant", "medium", "agents")}
+    return (f"| {count} | {what} | {part['plant'] / count:.0f} | {part['medium'] / count:.0f} "
+            f"| {part['agents'] / count:.0f} | {sum(part.values()):.0f} |")
+
+
 def limit(args) -> int:
-    lines = [("the bare message pattern (tools/bench_swarm.py's limit: pymavlink pack and "
-             "decode, UDP on loopback, one process per vehicle, no dynamics), 1000 lockstep "
-             "periods, median of 3"), "",
-             f"| N | limit periods/s | vehicle-periods/s | real time at {args.rate} Hz needs |",
-             "|---|---|---|---|"]
+    per = args.per_process or 0
+    lines = [(f"the bare message pattern (tools/bench_swarm.py's limit: pymavlink pack and "
+              "decode, UDP on loopback, no dynamics) with one process per vehicle and with "
+              "the agents in two processes, beside the swarm itself in lockstep with its "
+              f"agents in two processes; {args.periods} lockstep periods, median of "
+              f"{args.repeats}, interleaved"), "",
+             ("| N | limit, a process per vehicle | limit, agents in two processes | swarm, "
+              "agents in two processes | swarm / its limit | real time at "
+              f"{args.rate} Hz needs |"), "|---|---|---|---|---|---|"]
     print("\n".join(lines), flush=True)
+    work = Path(tempfile.mkdtemp(prefix="load-limit-"))
+    cpu_rows = []
     for count in args.limit:
-        rate = statistics.median(bench_swarm.limit_rate(count, 1000, 26000)["periods_per_s"]
-                                 for _ in range(3))
-        verdict = "within the limit" if rate >= args.rate else "**beyond the limit**"
-        lines.append(f"| {count} | {rate:.1f} | {count * rate:.0f} | {args.rate} periods/s: "
-                     f"{verdict} |")
+        group = per or max(1, math.ceil(count / 2))
+        single, grouped, swarm = [], [], []
+        for r in range(args.repeats):
+            single.append(bench_swarm.limit_rate(count, args.periods, 26000))
+            grouped.append(bench_swarm.limit_rate(count, args.periods, 26000,
+                                                  per_process=group))
+            swarm.append(bench_swarm.swarm_rate(
+                bench_swarm.ring_scenario(count, work), args.periods, 24000,
+                work / f"swarm-{count}-{r}", per_process=group))
+        a, b, c = (statistics.median(run["periods_per_s"] for run in runs)
+                   for runs in (single, grouped, swarm))
+        verdict = "within the swarm's reach" if c >= args.rate else \
+            ("within the limit, beyond the swarm" if max(a, b) >= args.rate
+             else "**beyond the limit**")
+        lines.append(f"| {count} | {a:.1f} | {b:.1f} | {c:.1f} | {c / b:.0%} | "
+                     f"{args.rate} periods/s: {verdict} |")
         print(lines[-1], flush=True)
+        cpu_rows += [_cpu_row(count, "limit, agents in two processes", grouped),
+                     _cpu_row(count, "swarm, agents in two processes", swarm)]
+    lines += ["", ("CPU per vehicle and period (µs, user + system of every thread, from "
+                   "period 50 on; medians), and what a period costs in all against the "
+                   f"{2e6 / args.rate:.0f} µs two cores offer at {args.rate} Hz:"), "",
+              "| N | | plant | emulator | agent | a period in all |", "|---|---|---|---|---|---|",
+              *cpu_rows]
+    print("\n".join(lines[-len(cpu_rows) - 4:]), flush=True)
     costs = codec_costs()
     total = sum(pack + decode for _, pack, decode in costs)
     lines += ["", "| message (one of each per vehicle and period) | pack µs | decode µs |",
@@ -138,7 +179,10 @@ def limit(args) -> int:
         write_section(args.report, "load-limit", "\n".join([
             ("<!-- load-limit: generated by tools/load.py --limit --report; do not edit by "
             "hand -->"), (f"Command: `python tools/load.py --rate {args.rate} --limit "
-            f"{' '.join(map(str, args.limit))} --report`"), "", *lines]))
+            f"{' '.join(map(str, args.limit))}"
+            + (f" --periods {args.periods}" if args.periods != 1000 else "")
+            + (f" --repeats {args.repeats}" if args.repeats != 3 else "")
+            + " --report`"), "", *lines]))
     return 0
 
 
