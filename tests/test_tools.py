@@ -21,10 +21,12 @@ def _tool(name: str):
     return module
 
 
-def test_the_limit_reports_the_rate_and_every_part_s_cpu_per_period():
-    """The bare message pattern in 2 + 2 real processes over UDP: a rate, and CPU per
-    period for plant, emulator and agents that add up to no more than two cores."""
-    result = _tool("bench_swarm").limit_rate(2, 300, BASE_PORT)
+@pytest.mark.parametrize("per_process", [1, 2])
+def test_the_limit_reports_the_rate_and_every_part_s_cpu_per_period(per_process):
+    """The bare message pattern in real processes over UDP (two vehicles: an agent
+    process each, or one for both): a rate, and CPU per period for plant, emulator and
+    agents that add up to no more than two cores."""
+    result = _tool("bench_swarm").limit_rate(2, 300, BASE_PORT, per_process=per_process)
     rate, cpu = result["periods_per_s"], result["cpu_per_period"]
     assert rate > 10
     assert set(cpu) == {"plant", "medium", "agents"}

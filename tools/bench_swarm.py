@@ -162,7 +162,8 @@ def limit_rate(count: int, periods: int, base_port: int, per_process: int = 1) -
     assert plant.stdout.readline().strip() == "ready"  # bound before anyone says hello
     medium = subprocess.Popen(me + ["medium", *common], stdout=subprocess.PIPE, text=True)
     assert medium.stdout.readline().strip() == "ready"
-    agents = [subprocess.Popen(me + [f"agent{i}+{min(per_process, count - i)}", *common],
+    agents = [subprocess.Popen(me + [f"agent{i}" if per_process == 1 else
+                                     f"agent{i}+{min(per_process, count - i)}", *common],
                                stdout=subprocess.PIPE, text=True)
               for i in range(0, count, per_process)]
     try:
@@ -257,7 +258,48 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                 agents_sock.sendto(ChaosArray(
                     k * 50_000, b"CL_RX", i, rx_data).pack(mav), addr[i])
         print("cpu", time.process_time() - cpu, flush=True)
+    elif "+" not in role:  # agentI: one agent, one process (the benchmark's limit)
+        i = int(role[5:])
+        mav = endpoint(i + 1)
+        mav.srcComponent = 191
+        vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        medium = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        vehicle.bind((HOST, 0))
+        medium.bind((HOST, 0))
+        vehicle_addr, medium_addr = (HOST, base_port + 10 * i), (HOST, medium_port)
+        vehicle.sendto(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3).pack(mav),
+                       vehicle_addr)
+        medium.sendto(ChaosArray(0, b"CL_TX", i, tx_data).pack(mav), medium_addr)
+        sel = selectors.DefaultSelector()
+        sel.register(vehicle, selectors.EVENT_READ)
+        sel.register(medium, selectors.EVENT_READ)
+        telemetry, signal = set(), set()
+        motion, chaos = 0, 0  # as the agent: the setpoint of period k needs the position
+        cpu = None
+        while chaos < periods:  # of t_k, the sample for t_(k+1) needs r_k; motion leads by 1
+            if cpu is None and chaos >= 50:
+                cpu = time.process_time()
+            for key, _ in sel.select():
+                data, _ = key.fileobj.recvfrom(2048)
+                for m in decode(mav, data):
+                    if m.get_type() == "LOCAL_POSITION_NED":
+                        telemetry.add(round(m.time_boot_ms / 50))
+                    elif m.get_type() == "DEBUG_FLOAT_ARRAY":
+                        signal.add(round(m.time_usec / 50_000))
+            while motion < periods and motion in telemetry and motion <= chaos + 1:
+                vehicle.sendto(mavlink.MAVLink_set_position_target_local_ned_message(
+                    (motion + 1) * 50, i + 1, 1, 1, 0b110000111111, 0, 0, 0, 0, 0, 0, 0.1, 0.2,
+                    0, 0, 0).pack(mav), vehicle_addr)
+                motion += 1
+            while chaos < periods and chaos in signal:
+                medium.sendto(ChaosArray(
+                    (chaos + 1) * 50_000, b"CL_TX", i, tx_data).pack(mav), medium_addr)
+                chaos += 1
+        print("cpu", time.process_time() - cpu, flush=True)
     else:  # agentI+K: agents I .. I+K-1, each its own identity and sockets, one loop
+        # (load.py's grouped limit; one agent keeps the loop above, byte for byte the
+        # benchmark's baseline: this one's bookkeeping cost one agent 5-6 %: a grouped limit
+        # that is if anything low)
         first, _, many = role[5:].partition("+")
         agents = [_LimitAgent(i, base_port, medium_port, endpoint(i + 1), tx_data)
                   for i in range(int(first), int(first) + int(many))]
@@ -267,11 +309,13 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
             sel.register(agent.medium, selectors.EVENT_READ, agent)
         cpu, warming, running = None, len(agents), len(agents)  # warming: not yet at 50
         while running:
+            woken = {}
             for key, _ in sel.select():
                 data, _ = key.fileobj.recvfrom(2048)
-                agent = key.data
+                agent = woken[key.data.i] = key.data
                 for m in decode(agent.mav, data):
                     agent.on_message(m)
+            for agent in woken.values():  # as the one agent: after the wake-up's datagrams
                 before = agent.chaos
                 agent.advance(periods)
                 if before < 50 <= agent.chaos:
