@@ -65,7 +65,7 @@ def main() -> int:
     print("\n".join(lines), flush=True)
     largest = None
     for count in args.sizes:
-        per = args.per_process or max(1, math.ceil(count / 2))
+        per = _per_process(args, count)
         run = bench_swarm.swarm_rate(bench_swarm.ring_scenario(count, work), 0, 24000,
                                      work / f"load-{count}", realtime=True,
                                      duration=args.duration, exchange=1.0 / args.rate,
@@ -127,21 +127,27 @@ def _cpu_row(count: int, what: str, runs: list[dict]) -> str:
             f"| {part['agents'] / count:.0f} | {sum(part.values()):.0f} |")
 
 
+def _per_process(args, count: int) -> int:
+    """Agents per agent process: ``--per-process``, or half of them (two processes)."""
+    return args.per_process or max(1, math.ceil(count / 2))
+
+
 def limit(args) -> int:
-    per = args.per_process or 0
+    grouping = "agents in two processes" if args.per_process is None else \
+        f"agents {args.per_process} to a process"
     lines = [(f"the bare message pattern (tools/bench_swarm.py's limit: pymavlink pack and "
               "decode, UDP on loopback, no dynamics) with one process per vehicle and with "
-              "the agents in two processes, beside the swarm itself in lockstep with its "
-              f"agents in two processes; {args.periods} lockstep periods, median of "
+              f"the {grouping}, beside the swarm itself in lockstep with its "
+              f"{grouping}; {args.periods} lockstep periods, median of "
               f"{args.repeats}, interleaved"), "",
-             ("| N | limit, a process per vehicle | limit, agents in two processes | swarm, "
-              "agents in two processes | swarm / its limit | real time at "
+             (f"| N | limit, a process per vehicle | limit, {grouping} | swarm, "
+              f"{grouping} | swarm / its limit | real time at "
               f"{args.rate} Hz needs |"), "|---|---|---|---|---|---|"]
     print("\n".join(lines), flush=True)
     work = Path(tempfile.mkdtemp(prefix="load-limit-"))
     cpu_rows = []
     for count in args.limit:
-        group = per or max(1, math.ceil(count / 2))
+        group = _per_process(args, count)
         single, grouped, swarm = [], [], []
         for r in range(args.repeats):
             single.append(bench_swarm.limit_rate(count, args.periods, 26000))
@@ -158,8 +164,8 @@ def limit(args) -> int:
         lines.append(f"| {count} | {a:.1f} | {b:.1f} | {c:.1f} | {c / b:.0%} | "
                      f"{args.rate} periods/s: {verdict} |")
         print(lines[-1], flush=True)
-        cpu_rows += [_cpu_row(count, "limit, agents in two processes", grouped),
-                     _cpu_row(count, "swarm, agents in two processes", swarm)]
+        cpu_rows += [_cpu_row(count, f"limit, {grouping}", grouped),
+                     _cpu_row(count, f"swarm, {grouping}", swarm)]
     lines += ["", ("CPU per vehicle and period (µs, user + system of every thread, from "
                    "period 50 on; medians), and what a period costs in all against the "
                    f"{2e6 / args.rate:.0f} µs two cores offer at {args.rate} Hz:"), "",
@@ -182,6 +188,7 @@ def limit(args) -> int:
             f"{' '.join(map(str, args.limit))}"
             + (f" --periods {args.periods}" if args.periods != 1000 else "")
             + (f" --repeats {args.repeats}" if args.repeats != 3 else "")
+            + (f" --per-process {args.per_process}" if args.per_process else "")
             + " --report`"), "", *lines]))
     return 0
 
