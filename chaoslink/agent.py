@@ -84,9 +84,9 @@ from .protocol import (
     RX,
     Endpoint,
     chaos_bye,
+    chaos_name,
     chaos_tx,
     finite_values,
-    is_chaos,
     plausible,
     probe,
     probe_intact,
@@ -184,6 +184,7 @@ class Agent:
         self.statustexts: set[str] = set()
         self.home = None  # the vehicle's HOME_POSITION: it has a position estimate
         self.origin: np.ndarray | None = None  # its local NED origin on the site, (1, 2)
+        self.shifted = False  # that origin is not the site's (LOCAL_POSITION_NED is shifted)
         self.last_local = None  # (time_boot_ms, position, velocity) in its local frame
         self.height, self.climb_rate = 0.0, 0.0  # m above its local origin, m/s up
         self.takeoff_to: float | None = None  # a take-off pending or climbing, to this height
@@ -311,7 +312,7 @@ class Agent:
             self.last_local = (int(message.time_boot_ms), local[0], velocity[0])
             self.height, self.climb_rate = -float(message.z), -float(message.vz)
             self.last_telemetry_wall = now
-            if self.origin is not None and self.origin.any():
+            if self.shifted:
                 local = local + self.origin
             self.telemetry[tick] = ex.Telemetry(local, velocity)
             if self.state in ("configuring", "taking_off"):
@@ -432,7 +433,8 @@ class Agent:
         if float(np.hypot(*offset)) * self.site.scale < ORIGIN_TOLERANCE:
             offset = np.zeros(2)
         self.origin = offset[None, :]
-        if offset.any():
+        self.shifted = bool(offset.any())
+        if self.shifted:
             log.info("agent %d: vehicle %d's local origin is at (%.2f, %.2f) on the site",
                      self.i, self.sysid, *offset)
         return self._advance_state(now) if self.state == "configuring" else []
@@ -623,12 +625,13 @@ class Agent:
     # ------------------------------------------------------------------ chaos link
 
     def _from_medium(self, message, now: float) -> None:
-        if is_chaos(message, PROBE) and int(message.array_id) == self.i:
+        name = chaos_name(message)
+        if name == PROBE and int(message.array_id) == self.i:
             nonce = int(message.time_usec)
             if nonce in self.probes_sent and nonce not in self.probes_back:
                 self.probes_back[nonce] = (now - self.probes_sent[nonce], probe_intact(message))
             return
-        if not is_chaos(message, RX) or int(message.array_id) != self.i:
+        if name != RX or int(message.array_id) != self.i:
             return
         if not finite_values(message, 1 + 2 * self.sc.n_agents):
             self.medium_link.drops["bad_values"] += 1
@@ -889,7 +892,9 @@ def _bounded(x: np.ndarray, m: np.ndarray, n: np.ndarray) -> bool:
 
 def _prune(store: dict, k: int) -> None:
     """Forget inputs older than period ``k``, but the latest (what a hold falls back on)."""
-    latest = max(store) if store else None
+    if not store or min(store) >= k:
+        return  # the usual case, found in C: nothing older
+    latest = max(store)
     for old in [key for key in store if key < k and key != latest]:
         del store[old]
 

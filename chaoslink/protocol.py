@@ -312,12 +312,21 @@ CHAOS_LIMIT = 1e6  # |H|, |r|, σ: an oscillator's output is O(10); beyond this,
 def finite_values(message: Message, count: int, limit: float = CHAOS_LIMIT) -> bool:
     """The first ``count`` floats are finite and within ``limit`` (bad values — NaN, inf,
     1e38 — are dropped, not used)."""
-    return all(math.isfinite(v) and abs(v) <= limit for v in message.data[:count])
+    return _within(message.data[:count], limit)
 
 
 def plausible(*values: float, limit: float) -> bool:
     """Every value finite and within ``limit`` (telemetry, setpoints, command params)."""
-    return all(math.isfinite(v) and abs(v) <= limit for v in values)
+    return _within(values, limit)
+
+
+def _within(values, limit: float) -> bool:
+    # a plain loop: half the cost of all() over a generator, on every message
+    isfinite = math.isfinite
+    for v in values:
+        if not (isfinite(v) and abs(v) <= limit):
+            return False
+    return True
 
 
 def split_frames(buffer: bytes) -> tuple[list[bytes], bytes]:

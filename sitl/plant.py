@@ -633,22 +633,26 @@ class Plant:
         """
         out = []
         sim = self.sim
+        due_by = sim + 1e-9
+        t_ms = int(round(sim * 1e3)) if self.lockstep else None  # the history's key
         for vehicle in self.vehicles:
             link = self.link(vehicle.index)
-            for msg_id in self.sim_streams:
+            for msg_id in self.sim_streams:  # (self._interval, inlined: every period)
+                default = SIM_STREAMS[msg_id] if self.default_streams else None
                 due_to = []
                 for peer, streams in vehicle.peers.items():
-                    interval = self._interval(streams, msg_id)
-                    if interval is not None and sim + 1e-9 >= streams.next_due.get(msg_id, 0.0):
+                    interval = streams.intervals.get(msg_id, default)
+                    if interval is not None and due_by >= streams.next_due.get(msg_id, 0.0):
                         streams.next_due[msg_id] = sim + interval
                         due_to.append(peer)
                 if due_to:
                     message = self._message(vehicle, msg_id)
                     data = vehicle.endpoint.encode(message)
-                    out.extend((link, data, peer) for peer in due_to)
-                    if self.lockstep:
+                    for peer in due_to:
+                        out.append((link, data, peer))
+                    if t_ms is not None:
                         history = vehicle.history
-                        history[(msg_id, int(round(self.sim * 1e3)))] = message
+                        history[(msg_id, t_ms)] = message
                         while len(history) > HISTORY:
                             del history[next(iter(history))]
         return out
@@ -724,10 +728,11 @@ class Plant:
         return point if self.local_origin is None else point - self.local_origin[i]
 
     def _global(self):
-        """Every vehicle's GLOBAL_POSITION_INT fields, converted once per simulation time
-        (vectorized, as the in-process sampled mode converts them)."""
-        if self.global_cache is None or self.global_cache[0] != self.sim:
-            self.global_cache = (self.sim, tuple(column.tolist()  # int64 already
+        """Every vehicle's GLOBAL_POSITION_INT fields, converted once for all of them
+        (vectorized, as the in-process sampled mode converts them) and again only when a
+        position has changed: fixed nodes are converted once."""
+        if self.global_cache is None or self.global_cache[0] != self.p.tobytes():
+            self.global_cache = (self.p.tobytes(), tuple(column.tolist()  # int64 already
                                                  for column in to_global(self.p, self.site)))
         return self.global_cache[1]
 
