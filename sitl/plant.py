@@ -226,6 +226,7 @@ class Plant:
         # the estimator (EKF) has a good position this long after boot; before it, no
         # home, and arming is refused (as ArduPilot and PX4 refuse it)
         self.position_at = clock_start + position_delay
+        self.wall_due = -math.inf  # the next wall-clock stream message (_wall_streams)
         self.arming_refused = 0
         self.notices: list[tuple[Vehicle, str]] = []  # STATUSTEXT owed to a command's sender
         if on_ground and frame != "copter":
@@ -277,8 +278,8 @@ class Plant:
             out.extend(self._advance_realtime(now))
         for message in vehicle.endpoint.receive(data):
             out.extend(self._handle(vehicle, message, peer, now))
-        if self.lockstep and self.started:
-            out.extend(self._advance_lockstep(now))
+        if self.lockstep and self.started and vehicle.setpoint_tick == self.tick:
+            out.extend(self._advance_lockstep(now))  # (else: the clock waits on this one)
         elif not self.started:
             out.extend(self._maybe_start(now))
         out.extend(self._requested())
@@ -314,13 +315,8 @@ class Plant:
             self.next_heartbeat = now + 1.0
             for vehicle in self.vehicles:
                 out.append(self._send(vehicle, self._heartbeat(vehicle)))
-        for vehicle in self.vehicles:
-            for msg_id, interval in WALL_STREAMS.items():
-                if msg_id in POSITION_MESSAGES and not self.has_position(now):
-                    continue
-                if now >= vehicle.next_wall.get(msg_id, 0.0):
-                    vehicle.next_wall[msg_id] = now + interval
-                    out.append(self._send(vehicle, self._message(vehicle, msg_id)))
+        if now >= self.wall_due:
+            out.extend(self._wall_streams(now))
         if self.started and not self.lockstep:
             out.extend(self._advance_realtime(now))
         elif not self.started and now >= self.next_idle:
@@ -332,6 +328,22 @@ class Plant:
                     if wanted:
                         data = self._send(vehicle, self._message(vehicle, msg_id))[1]
                         out.extend((self.link(vehicle.index), data, peer) for peer in wanted)
+        return out
+
+    def _wall_streams(self, now: float):
+        """The wall-clock streams due now, and when the next one is (``wall_due``: the
+        loop over every vehicle runs once a second, not on every wake-up)."""
+        out, due = [], math.inf
+        for vehicle in self.vehicles:
+            for msg_id, interval in WALL_STREAMS.items():
+                at = vehicle.next_wall.get(msg_id, 0.0)
+                if msg_id in POSITION_MESSAGES:  # not before the estimate is good
+                    at = max(at, self.position_at)
+                if now >= at:
+                    vehicle.next_wall[msg_id] = at = now + interval
+                    out.append(self._send(vehicle, self._message(vehicle, msg_id)))
+                due = min(due, at)
+        self.wall_due = due
         return out
 
     # ------------------------------------------------------------------ messages in
