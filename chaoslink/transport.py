@@ -13,6 +13,7 @@ losing most packets under load here; a drained non-blocking socket did not).
 
 from __future__ import annotations
 
+import array
 import ctypes
 import gc
 import logging
@@ -26,6 +27,13 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from .errors import ChaoslinkError
+
+try:  # POSIX: how many bytes wait on a socket
+    import fcntl
+    import termios
+    _FIONREAD: int | None = termios.FIONREAD
+except ImportError:  # (Windows)
+    _FIONREAD = None
 
 log = logging.getLogger(__name__)
 PEER_TIMEOUT = 30.0  # seconds a udpin peer stays a destination without sending
@@ -87,6 +95,7 @@ class UdpTransport:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self.sock.setblocking(False)
+        self._size = array.array("i", [0])  # FIONREAD's answer
         try:
             if self.address.kind == "udpin":
                 if self.address.host in ("0.0.0.0", ""):
@@ -110,6 +119,9 @@ class UdpTransport:
         return self.sock.fileno()
 
     def read(self) -> list[tuple[bytes, object]]:
+        """Every datagram queued. It stops when the kernel says none is left (FIONREAD),
+        not on a failed receive: on most wake-ups one datagram is queued, and a receive
+        that fails costs more than the one that succeeded (an exception, 3 µs here)."""
         out = []
         now = time.monotonic()
         while True:
@@ -122,6 +134,16 @@ class UdpTransport:
             if self.address.kind == "udpin":
                 self.peers[peer] = now
             out.append((data, peer))
+            if not self._queued():
+                return out
+
+    def _queued(self) -> bool:
+        """A datagram is waiting (Linux: the size of the next one; an empty one reads as
+        none here and waits for the next wake-up, as the socket stays readable)."""
+        if _FIONREAD is None:
+            return True  # no way to ask: receive until one fails
+        fcntl.ioctl(self.sock.fileno(), _FIONREAD, self._size)
+        return self._size[0] > 0
 
     def destinations(self) -> list:
         if self.target is not None:

@@ -1,6 +1,7 @@
 """Connection strings and the transports behind them, on real sockets and a real pty."""
 
 import os
+import selectors
 import socket
 import threading
 import time
@@ -63,6 +64,50 @@ def test_udpin_answers_every_peer_that_spoke_and_udpout_talks_to_its_target():
     finally:
         for t in (server, a, b):
             t.close()
+
+
+class _CountingSocket:
+    """A real socket whose failed receives are counted."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock, self.failed = sock, 0
+
+    def recvfrom(self, size: int):
+        try:
+            return self.sock.recvfrom(size)
+        except BlockingIOError:
+            self.failed += 1
+            raise
+
+    def __getattr__(self, name: str):
+        return getattr(self.sock, name)
+
+
+def test_a_wake_up_reads_every_queued_datagram_without_a_failed_receive():
+    server = UdpTransport(parse("udpin:127.0.0.1:0"))
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    counting = server.sock = _CountingSocket(server.sock)
+    selector = selectors.DefaultSelector()
+    selector.register(server.fileno(), selectors.EVENT_READ)
+    try:
+        target = ("127.0.0.1", server.port)
+        sender.sendto(b"one", target)
+        assert selector.select(5.0)
+        assert [data for data, _ in server.read()] == [b"one"]
+        assert counting.failed == 0  # the kernel said nothing was left: no receive tried
+        burst = [bytes([k]) * k for k in range(1, 6)] + [b"", b"after the empty one"]
+        for data in burst:
+            sender.sendto(data, target)
+        time.sleep(0.05)
+        got = [data for data, _ in server.read()]
+        assert got == burst[:5]  # an empty datagram reads as none queued: it waits ...
+        assert selector.select(0)  # ... with the socket still readable, for the next read
+        assert [data for data, _ in server.read()] == burst[5:]
+        assert not selector.select(0) and server.read() == []
+    finally:
+        selector.close()
+        sender.close()
+        server.close()
 
 
 def test_a_port_in_use_is_a_clear_error():
