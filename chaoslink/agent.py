@@ -91,6 +91,7 @@ from .protocol import (
     probe,
     probe_intact,
     signing_for,
+    within_limit,
 )
 from .runs import load_scenario
 from .safety import Guard, Safety
@@ -299,7 +300,8 @@ class Agent:
             if not self.forced_adapter:
                 self.adapter = adapter_for(message)
             return self._advance_state(now)
-        if kind in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT") and not self._plausible(message):
+        if kind in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT") and \
+                not self._plausible(kind, message):
             self.vehicle_link.drops["bad_values"] += 1  # NaN, inf, 1e38, off the Earth
             return []
         if kind == "LOCAL_POSITION_NED":
@@ -346,8 +348,8 @@ class Agent:
         return []
 
     @staticmethod
-    def _plausible(message) -> bool:
-        if message.get_type() == "LOCAL_POSITION_NED":
+    def _plausible(kind: str, message) -> bool:
+        if kind == "LOCAL_POSITION_NED":
             return plausible(message.x, message.y, message.z, limit=POSITION_LIMIT) and \
                 plausible(message.vx, message.vy, message.vz, limit=SPEED_LIMIT)
         return -900_000_000 <= message.lat <= 900_000_000 and \
@@ -604,10 +606,10 @@ class Agent:
                 float(p[1]), float(p[0]), -float(site.altitude),
                 float(v[1]), float(v[0]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         else:
-            a = site.to_en(accel[0])
+            east, north = site.to_en(accel[0]).tolist()
             message = mavlink.MAVLink_set_position_target_local_ned_message(
                 t_ms, self.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, ACCEL_ONLY, 0.0, 0.0, 0.0,
-                0.0, 0.0, 0.0, float(a[1]), float(a[0]), self._hold_altitude(), 0.0, 0.0)
+                0.0, 0.0, 0.0, north, east, self._hold_altitude(), 0.0, 0.0)
         return message
 
     def _hold_altitude(self) -> float:
@@ -851,7 +853,7 @@ class Agent:
         h = float(self.x[0, 0])
         rho = 0.0 if r[0] == 0.0 else h / float(r[0])
         s = self.samples
-        events = self.detector.push(float(np.rint(t * 1e9) / 1e9), sigma, rho)
+        events = self.detector.push(round(t * 1e9) / 1e9, sigma, rho)  # (np.rint's value)
         if self.keep_samples:  # in memory (tests, tools); a process keeps no history
             s.t.append(t)
             s.x.append(self.x[0].copy())
@@ -886,8 +888,7 @@ def _bounded(x: np.ndarray, m: np.ndarray, n: np.ndarray) -> bool:
     """One agent's oscillator state finite and within CHAOS_LIMIT, its estimator finite
     (Python floats: a few NumPy reductions of three numbers cost more than the period's
     integration)."""
-    return plausible(*x.ravel().tolist(), limit=CHAOS_LIMIT) and \
-        plausible(*m.tolist(), *n.tolist(), limit=math.inf)
+    return within_limit(x.ravel().tolist(), CHAOS_LIMIT) and within_limit(m.tolist() + n.tolist(), math.inf)
 
 
 def _prune(store: dict, k: int) -> None:

@@ -312,15 +312,16 @@ CHAOS_LIMIT = 1e6  # |H|, |r|, σ: an oscillator's output is O(10); beyond this,
 def finite_values(message: Message, count: int, limit: float = CHAOS_LIMIT) -> bool:
     """The first ``count`` floats are finite and within ``limit`` (bad values — NaN, inf,
     1e38 — are dropped, not used)."""
-    return _within(message.data[:count], limit)
+    return within_limit(message.data[:count], limit)
 
 
 def plausible(*values: float, limit: float) -> bool:
     """Every value finite and within ``limit`` (telemetry, setpoints, command params)."""
-    return _within(values, limit)
+    return within_limit(values, limit)
 
 
-def _within(values, limit: float) -> bool:
+def within_limit(values, limit: float) -> bool:
+    """Every value finite and within ``limit`` (a sequence: no unpacking)."""
     # a plain loop: half the cost of all() over a generator, on every message
     isfinite = math.isfinite
     for v in values:
