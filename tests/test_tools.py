@@ -84,3 +84,28 @@ def test_load_tool_s_limit_table_runs_on_the_benchmark_s_limit():
     assert row.split("|")[5].strip() == f"{swarm / grouped:.0%}", row
     assert "within the swarm's reach" in row, row
     assert "Pack + decode:" in out.stdout
+
+
+def test_replay_finds_the_same_answers_and_reports_a_changed_one(tmp_path):
+    """tools/replay.py: a recorded run replayed on the same code answers byte for byte as
+    recorded (lockstep is deterministic); one recorded datagram changed by one bit is
+    reported, at its call, with exit status 1."""
+    import pickle
+
+    tool = _tool("replay")
+    tape = tmp_path / "ring.tape"
+    counts = tool.record(tape, 2, 60, None)
+    assert all(count > 60 for count in counts.values()), counts
+    differ, times = tool.replay(tape, 1, list(tool.SERVICES))
+    assert differ == {key: (0, None) for key in tool.SERVICES}
+    assert all(len(v) == 1 and v[0] > 0 for v in times.values()), times
+    assert tool.main(["replay", str(tape), "--repeats", "1"]) == 0
+    recorded = pickle.loads(tape.read_bytes())
+    calls = recorded["calls"]["agent0"]
+    k = next(k for k, call in enumerate(calls) if call[2])  # the first call answered
+    link, data, peer = calls[k][2][0]
+    calls[k][2][0] = (link, data[:-1] + bytes([data[-1] ^ 1]), peer)
+    tape.write_bytes(pickle.dumps(recorded))
+    differ, _ = tool.replay(tape, 1, ["agent0"])
+    assert differ["agent0"] == (1, k)
+    assert tool.main(["replay", str(tape), "--repeats", "1", "--service", "agent0"]) == 1
