@@ -888,7 +888,8 @@ def _bounded(x: np.ndarray, m: np.ndarray, n: np.ndarray) -> bool:
     """One agent's oscillator state finite and within CHAOS_LIMIT, its estimator finite
     (Python floats: a few NumPy reductions of three numbers cost more than the period's
     integration)."""
-    return within_limit(x.ravel().tolist(), CHAOS_LIMIT) and within_limit(m.tolist() + n.tolist(), math.inf)
+    return within_limit(x.ravel().tolist(), CHAOS_LIMIT) and \
+        within_limit(m.tolist() + n.tolist(), math.inf)
 
 
 def _prune(store: dict, k: int) -> None:
