@@ -91,13 +91,20 @@ n0 = 1.0
 # --------------------------------------------------------------------------- 1. the swarm
 
 
+def sampled(periods: int, exchange: float = 0.05) -> dict:
+    """The overrides every swarm measurement runs a scenario with: sampled coupling,
+    ``periods`` exchange periods of ``exchange``."""
+    return {"duration": periods * exchange, "coupling": "sampled", "exchange_period": exchange}
+
+
 def swarm_rate(scenario: Path, periods: int, base_port: int, out: Path,
                realtime: bool = False, duration: float | None = None,
                exchange: float = 0.05, per_process: int = 1) -> dict:
     from sitl import swarm as sw
 
-    duration = duration if duration is not None else periods * exchange
-    overrides = {"duration": duration, "coupling": "sampled", "exchange_period": exchange}
+    overrides = sampled(periods, exchange)
+    if duration is not None:
+        overrides["duration"] = duration
     marks: list[tuple[float, int]] = []
     cpu: list[tuple[int, dict[str, float]]] = []  # (period, CPU s of each part) from 50 on
 

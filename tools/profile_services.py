@@ -80,20 +80,15 @@ def profile(count: int, periods: int, work: Path, evict: float = 0.0) -> dict[st
     """µs of CPU per exchange period: plant, medium, and per agent (``evict``: MiB
     written between two different services' calls; 0: none)."""
     scenario = load_scenario(str(bench_swarm.ring_scenario(count, work)),
-                             {"duration": periods * 0.05, "coupling": "sampled",
-                              "exchange_period": 0.05})
+                             bench_swarm.sampled(periods))
     spent: collections.Counter = collections.Counter()
     evictor = Evictor(evict)
     bus = Bus()
     medium = Medium(scenario)
     agents = [Agent(scenario, i) for i in range(count)]
-    bus.add("plant", Timed("plant", Plant(scenario, clock_start=0.0), spent, evictor))
-    bus.add("medium", Timed("medium", medium, spent, evictor))
-    for i, agent in enumerate(agents):
-        bus.add(f"agent{i}", Timed("agent", agent, spent, evictor))
-        bus.connect((f"agent{i}", "vehicle"), ("plant", f"vehicle-{i}"))
-        bus.connect((f"agent{i}", "medium"), ("medium", "agents"))
-        bus.connect(("medium", f"vehicle-{i}"), ("plant", f"vehicle-{i}"))
+    bus.swarm(Timed("plant", Plant(scenario, clock_start=0.0), spent, evictor),
+              Timed("medium", medium, spent, evictor),
+              [Timed("agent", agent, spent, evictor) for agent in agents])
     bus.run(lambda: all(a.done() for a in agents) and medium.finished, max_time=1e5)
     return {"plant": spent["plant"] / periods * 1e6, "medium": spent["medium"] / periods * 1e6,
             "agent": spent["agent"] / periods / count * 1e6}

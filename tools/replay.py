@@ -43,14 +43,12 @@ from chaoslink.runs import load_scenario
 from sitl.medium import Medium
 from sitl.plant import Plant
 
-EXCHANGE = 0.05
 SERVICES = ("plant", "medium", "agent0")
 
 
 def scenario(size: int, periods: int, name: str | None):
     source = name or str(bench_swarm.ring_scenario(size, Path(tempfile.mkdtemp())))
-    return load_scenario(source, {"duration": periods * EXCHANGE, "coupling": "sampled",
-                                  "exchange_period": EXCHANGE})
+    return load_scenario(source, bench_swarm.sampled(periods))
 
 
 def services(sc) -> dict:
