@@ -21,6 +21,10 @@ The layout is a contract (tests and tools read it):
     events                          TextLog: detected link events
     __properties/chaoslink          run identity: scenario text, overrides, seed, ...
 
+A swarm's processes write compact parts instead (``raw/agent/<i>``, ``raw/plant``,
+``raw/external``, ``channel/raw/...``: :class:`Part`), which :func:`_columns` reads as
+the layout and :func:`merge_parts` writes out as it.
+
 Timeline ``sim_time`` is a duration timeline (1 simulation unit = 1 s), written in
 whole nanoseconds. Data is logged in column batches (``send_columns``) after the
 run; nothing is logged from inside the dynamics.
@@ -66,8 +70,12 @@ class RunInfo:
 
 
 def _times(t: np.ndarray) -> rr.TimeColumn:
-    ns = np.rint(np.asarray(t) * 1e9).astype(np.int64)
-    return rr.TimeColumn(TIMELINE, duration=ns.astype("timedelta64[ns]"))
+    return _ns_column(np.rint(np.asarray(t) * 1e9).astype(np.int64))
+
+
+def _ns_column(ns: np.ndarray) -> rr.TimeColumn:
+    return rr.TimeColumn(TIMELINE, duration=np.asarray(ns, dtype=np.int64)
+                         .astype("timedelta64[ns]"))
 
 
 def _scalars(rec: rr.RecordingStream, path: str, t: np.ndarray, values: np.ndarray) -> None:
@@ -164,22 +172,19 @@ def static_world(rec: rr.RecordingStream, sc: Any) -> None:
 
 
 def plant_columns(rec: rr.RecordingStream, t: np.ndarray, p: np.ndarray,
-                  leader: np.ndarray | None, indices: list[int] | None = None, *,
-                  points: str = "world/vehicles") -> None:
-    """Where the vehicles are (T, N, 2) and the virtual leader (T, 2): the plant's share.
-    ``indices``: the vehicle index of each column of ``p`` (a plant hosting part of a
-    swarm; the medium for the vehicles no plant of the run simulates)."""
+                  leader: np.ndarray | None) -> None:
+    """Where the vehicles are (T, N, 2) and the virtual leader (T, 2) (a swarm's plant
+    writes a compact part instead: :class:`PlantPart`)."""
     count = p.shape[1]
-    indices = list(range(count)) if indices is None else indices
-    rec.send_columns(points, indexes=[_times(t)],
+    rec.send_columns("world/vehicles", indexes=[_times(t)],
                      columns=rr.Points2D.columns(positions=p.reshape(-1, 2))
                      .partition([count] * len(t)))
     if leader is not None:
         rec.send_columns("world/leader", indexes=[_times(t)],
                          columns=rr.Points2D.columns(positions=leader))
-    for column, i in enumerate(indices):
-        _scalars(rec, f"vehicles/{i}/position/y", t, p[:, column, 0])
-        _scalars(rec, f"vehicles/{i}/position/z", t, p[:, column, 1])
+    for i in range(count):
+        _scalars(rec, f"vehicles/{i}/position/y", t, p[:, i, 0])
+        _scalars(rec, f"vehicles/{i}/position/z", t, p[:, i, 1])
 
 
 def channel_columns(rec: rr.RecordingStream, t: np.ndarray, p: np.ndarray,
@@ -279,9 +284,17 @@ def free_path(path: Path) -> Path:
 class Part:
     """One process's share of a swarm run: its own ``.rrd`` under the run's recording id.
 
-    Rows are buffered and sent as columns every ``batch`` rows (and on close), each
-    batch flushed to disk, so a process that dies loses at most one batch. The
-    launcher merges the parts into the run's recording (:func:`merge_parts`).
+    Rows are buffered and sent as columns when the oldest is ``max_age`` s old (or at
+    ``batch`` rows, and on close), each batch flushed to disk, so a process that dies
+    loses at most that much. The launcher merges the parts into the run's recording
+    (:func:`merge_parts`).
+
+    A batch is compact: one wide entity under ``raw/`` per part (per agent), which
+    :func:`_columns` reads back as the layout's entities and :func:`merge_parts` writes
+    out as them. Each ``send_columns`` has a fixed cost (about 0.35 ms of CPU here, and
+    more on Rerun's own threads): one per signal per batch, the parts cost a swarm some
+    6 % of its CPU per period in lockstep (5 sends a batch per agent, 2 N + 1 for the
+    plant), one per part they cost a tenth of that.
 
     ``add`` only buffers: the service calls :meth:`idle` when it has sent what it had
     to send (its timer), so building columns (milliseconds for a batch) never sits
@@ -295,7 +308,7 @@ class Part:
     new stream per file would leak its threads (rerun-io/rerun#2116, open).
     """
 
-    def __init__(self, path: str | Path, recording_id: str, *, batch: int = 50,
+    def __init__(self, path: str | Path, recording_id: str, *, batch: int = 500,
                  max_age: float = 0.5, rotate: int = 500) -> None:
         self.first, self.batch, self.max_age, self.rotate = Path(path), batch, max_age, rotate
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id,
@@ -370,12 +383,16 @@ class PlantPart(Part):
         self.indices = indices
 
     def emit(self, t, p, leader):
-        plant_columns(self.rec, t, np.array(p), None if leader[0] is None else np.array(leader),
-                      self.indices)
+        p = np.array(p, dtype=np.float64)
+        _wide(self.rec, RAW_PLANT, t, _indexed(p, self.indices))
+        if leader[0] is not None:
+            self.rec.send_columns("world/leader", indexes=[_times(t)],
+                                  columns=rr.Points2D.columns(positions=np.array(leader)))
 
 
 class ChannelPart(Part):
-    """add(t, positions the medium used (N, 2), gains (N, N), link statistics dict).
+    """add(t, positions the medium used (N, 2), gains (N, N), link statistics (N, S):
+    ``stats`` names the S columns).
 
     Compact, because the medium writes it between periods: the gains as one N·N-wide
     entity and each link statistic as one N-wide entity (``channel/raw/...``: a dozen
@@ -383,23 +400,35 @@ class ChannelPart(Part):
     layout (``adjacency/<i>-<j>/true``, ``world/links``, ``channel/<i>/<stat>``...).
     """
 
-    def __init__(self, path, recording_id, *, external: list[int] | None = None, **kw) -> None:
+    def __init__(self, path, recording_id, *, stats: tuple[str, ...],
+                 external: list[int] | None = None, **kw) -> None:
         super().__init__(path, recording_id, **kw)
+        self.stats = stats
         self.external = external or []  # vehicles no plant of the run records: real ones
 
     def emit(self, t, p, gains, stats):
         if self.external:  # where they were, as their own telemetry said
             p = np.asarray(p, dtype=np.float64)
-            plant_columns(self.rec, t, p[:, self.external], None, self.external,
-                          points="world/vehicles/external")
+            _wide(self.rec, RAW_EXTERNAL, t, _indexed(p[:, self.external], self.external))
         gains = np.asarray(gains, dtype=np.float64)
         _wide(self.rec, RAW_GAINS, t, gains.reshape(len(t), -1))
-        for key in stats[0][0]:  # stats: per row, one dict per agent link
-            _wide(self.rec, f"{RAW_STATS}/{key}", t,
-                  np.array([[link[key] for link in row] for row in stats], dtype=np.float64))
+        rows = np.array(stats, dtype=np.float64)  # (T, N, statistics)
+        for k, key in enumerate(self.stats):
+            _wide(self.rec, f"{RAW_STATS}/{key}", t, rows[:, :, k])
 
 
 RAW_GAINS, RAW_STATS = "channel/raw/gains", "channel/raw/stats"
+# the plant's and the agents' compact parts: read back as the layout's entities (_columns)
+RAW_PLANT, RAW_EXTERNAL, RAW_AGENT = "raw/plant", "raw/external", "raw/agent"
+
+
+def _indexed(p: np.ndarray, indices: list[int] | None) -> np.ndarray:
+    """(T, N, 2) positions as (T, 3 N) rows of (vehicle index, y, z): a part says which
+    vehicles it has (a plant may host some of them)."""
+    count = p.shape[1]
+    index = np.broadcast_to(np.asarray(range(count) if indices is None else indices,
+                                       dtype=np.float64)[None, :, None], (len(p), count, 1))
+    return np.concatenate([index, p], axis=2).reshape(len(p), -1)
 
 
 def _wide(rec: rr.RecordingStream, path: str, t: np.ndarray, values: np.ndarray) -> None:
@@ -436,7 +465,8 @@ class AgentPart(Part):
         self.index = index
 
     def emit(self, t, x, sigma, rho):
-        agent_columns(self.rec, self.index, t, np.array(x), np.array(sigma), np.array(rho))
+        _wide(self.rec, f"{RAW_AGENT}/{self.index}", t,
+              np.column_stack([np.array(x, dtype=np.float64), sigma, rho]))
 
     def events(self, events: list[dict]) -> None:
         event_columns(self.rec, events)
@@ -478,8 +508,9 @@ def merge_parts(path: Path, recording_id: str, scenario: Any, parts: list[Path],
     rec = open_run(path, recording_id, scenario, truth, info, **extra,
                    **({"complete": samples is not None} if partial else {}))
     static_world(rec, scenario)
-    rec.send_chunks([c for c in chunks if samples is None
-                     or not _entity(c).startswith("/channel/raw/")])
+    rec.send_chunks([c for c in chunks if not _entity(c).startswith("/raw/") and
+                     (samples is None or not _entity(c).startswith("/channel/raw/"))])
+    _write_compact(rec, columns)
     if samples is not None:
         if f"/{RAW_GAINS}" in columns:
             _expand_channel(rec, columns, samples)
@@ -542,7 +573,52 @@ def _columns(chunks: list) -> dict:
         times = batch.column(TIMELINE).cast(pa.int64()).to_numpy()
         value_col = [n for n in batch.schema.names if n not in (TIMELINE, "rerun.controls.RowId")]
         columns.setdefault(entity, []).append((times, {n: batch.column(n) for n in value_col}))
+    for entity, (times, values) in _compact_layout(columns).items():
+        column = pa.ListArray.from_arrays(np.arange(len(values) + 1, dtype=np.int32),
+                                          pa.array(values, type=pa.float64()))
+        columns.setdefault(entity, []).append((times, {"Scalars:scalars": column}))
     return columns
+
+
+def _compact_layout(columns: dict) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The layout's scalar entities that the compact parts (``raw/agent/<i>``,
+    ``raw/plant``, ``raw/external``) hold: ``{entity: (times ns, values)}``."""
+    out = {}
+    for entity in columns:
+        if entity.startswith(f"/{RAW_AGENT}/"):
+            i = entity.rsplit("/", 1)[1]
+            times, values = _wide_series(columns, entity)
+            for k in range(values.shape[1] - 2):
+                out[f"/vehicles/{i}/oscillator/x{k + 1}"] = (times, values[:, k])
+            out[f"/vehicles/{i}/sigma"] = (times, values[:, -2])
+            out[f"/vehicles/{i}/rho"] = (times, values[:, -1])
+        elif entity in (f"/{RAW_PLANT}", f"/{RAW_EXTERNAL}"):
+            times, indices, p = _positions(columns, entity)
+            for column, i in enumerate(indices):
+                out[f"/vehicles/{i}/position/y"] = (times, p[:, column, 0])
+                out[f"/vehicles/{i}/position/z"] = (times, p[:, column, 1])
+    return out
+
+
+def _positions(columns: dict, entity: str) -> tuple[np.ndarray, list[int], np.ndarray]:
+    """A compact part's positions: (times ns, vehicle indices, (T, N, 2))."""
+    times, values = _wide_series(columns, entity)
+    rows = values.reshape(len(times), -1, 3)
+    return times, [int(i) for i in rows[0, :, 0]] if len(rows) else [], rows[:, :, 1:]
+
+
+def _write_compact(rec: rr.RecordingStream, columns: dict) -> None:
+    """The compact parts' rows as the layout's entities (the map's points too)."""
+    for entity, points in ((f"/{RAW_PLANT}", "world/vehicles"),
+                           (f"/{RAW_EXTERNAL}", "world/vehicles/external")):
+        if entity in columns:
+            times, _, p = _positions(columns, entity)
+            rec.send_columns(points, indexes=[_ns_column(times)],
+                             columns=rr.Points2D.columns(positions=p.reshape(-1, 2))
+                             .partition([p.shape[1]] * len(times)))
+    for entity, (times, values) in _compact_layout(columns).items():
+        rec.send_columns(entity, indexes=[_ns_column(times)],
+                         columns=rr.Scalars.columns(scalars=values))
 
 
 def _entity(chunk: Any, batch: Any = None) -> str:

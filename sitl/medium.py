@@ -31,7 +31,7 @@ import json
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -94,6 +94,13 @@ class LinkStats:
         return dict(vars(self))
 
 
+STATS = tuple(f.name for f in fields(LinkStats))  # a row of the recording (ChannelPart)
+
+
+def stats_row(stats: list[LinkStats]) -> list[tuple]:
+    return [tuple(vars(s).values()) for s in stats]  # (vars: in the order of STATS)
+
+
 @dataclass
 class Medium:
     """The sans-I/O channel emulator (see the module docstring)."""
@@ -150,8 +157,7 @@ class Medium:
         self.hold = ex.hold_periods(self.period)  # then a silent agent's H is 0
         if self.recorder is not None:
             n = self.count
-            self.recorder.warm(0.0, np.zeros((n, 2)), np.zeros((n, n)),
-                               [s.as_dict() for s in self.stats])
+            self.recorder.warm(0.0, np.zeros((n, 2)), np.zeros((n, n)), stats_row(self.stats))
 
     # ------------------------------------------------------------------ service API
 
@@ -418,7 +424,7 @@ class Medium:
                 self.stats[i].downlink_duplicated += 1
                 out.append(("agents", data, self.agent_peer.get(i)))
         if recording:
-            self.recorder.add(t, p, a.copy(), [s.as_dict() for s in self.stats])
+            self.recorder.add(t, p, a.copy(), stats_row(self.stats))
         return out
 
     def _uplink(self, tick: int, h: np.ndarray) -> np.ndarray:
@@ -533,8 +539,8 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(asctime)s medium %(levelname)s %(message)s")
     scenario = load_scenario(args.scenario, json.loads(args.overrides))
     faults = Faults(args.loss, args.latency, args.jitter, args.duplicate, scenario.seed)
-    recorder = ChannelPart(args.record, args.recording_id, external=args.external) \
-        if args.record else None
+    recorder = ChannelPart(args.record, args.recording_id, stats=STATS,
+                           external=args.external) if args.record else None
     medium = Medium(scenario, lockstep=not args.realtime, time_scale=args.time_scale,
                     faults=faults, recorder=recorder, key=key, clock=time.time)
     vehicles = args.vehicle or [f"udpout:127.0.0.1:{port_of(args.base_port, i)}"

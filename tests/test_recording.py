@@ -124,3 +124,52 @@ def test_a_part_goes_on_in_a_new_file_every_rotate_batches_and_loses_no_row(tmp_
     got_t, sigma = _series(_columns(chunks), "/vehicles/2/sigma", tmp_path)
     np.testing.assert_allclose(got_t / 1e9, times)
     np.testing.assert_allclose(sigma, 1.0 + times)
+
+
+def test_a_swarm_part_is_one_wide_entity_a_batch_read_back_as_the_layout(tmp_path):
+    """The parts are compact (one send per batch: chaoslink.recording.Part), and what they
+    hold reads back as the layout's entities, every value where it was: an agent's x, σ
+    and ρ; the positions of the vehicles a plant hosts (here not all of them, not in
+    order), and the map's points once merged."""
+    import uuid
+
+    from rerun.chunk import RrdReader
+
+    from chaoslink.recording import AgentPart, PlantPart, _columns, _series
+
+    rid = str(uuid.uuid4())
+    agent = AgentPart(tmp_path / "agent-3.rrd", rid, 3, batch=10)
+    plant = PlantPart(tmp_path / "plant.rrd", rid, indices=[4, 0, 2], batch=10)
+    times = np.arange(25) * 0.5
+    rng = np.random.default_rng(7)
+    x, sigma, rho = rng.normal(size=(25, 3)), rng.normal(size=25), rng.normal(size=25)
+    p = rng.normal(size=(25, 3, 2)) * 100
+    for k, t in enumerate(times):
+        agent.add(t, x[k], sigma[k], rho[k])
+        plant.add(t, p[k], None)
+        agent.idle()
+        plant.idle()
+    agent.close()
+    plant.close()
+    chunks, entities = [], {}
+    for part in (agent, plant):
+        reader = RrdReader(str(part.path))
+        (store,) = reader.recordings()
+        got = reader.stream(store=store).to_chunks()
+        chunks.extend(got)
+        entities[part.path.stem] = sorted(
+            {c.to_record_batch().schema.metadata[b"rerun:entity_path"].decode() for c in got
+             if "sim_time" in c.to_record_batch().schema.names})
+    assert entities == {"agent-3": ["/raw/agent/3"], "plant": ["/raw/plant"]}
+    columns = _columns(chunks)
+    for name, want in [("oscillator/x1", x[:, 0]), ("oscillator/x3", x[:, 2]),
+                       ("sigma", sigma), ("rho", rho)]:
+        got_t, values = _series(columns, f"/vehicles/3/{name}", tmp_path)
+        np.testing.assert_array_equal(got_t, np.rint(times * 1e9))
+        np.testing.assert_array_equal(values, want)
+    assert "/vehicles/3/oscillator/x4" not in columns
+    for column, i in enumerate([4, 0, 2]):
+        for axis, name in enumerate("yz"):
+            _, values = _series(columns, f"/vehicles/{i}/position/{name}", tmp_path)
+            np.testing.assert_array_equal(values, p[:, column, axis])
+    assert "/vehicles/1/position/y" not in columns

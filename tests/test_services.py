@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega
 from chaoslink.agent import Agent, AgentGroup
 from chaoslink.runs import load_scenario
 from chaoslink.simulate import simulate
-from sitl.medium import Medium
+from sitl.medium import STATS, Medium
 from sitl.plant import Plant
 
 
@@ -377,7 +377,8 @@ def test_periods_an_emulator_skipped_are_a_gap_in_the_merged_recording(tmp_path)
     parts.mkdir()
     plant = Plant(scenario, lockstep=False, clock_start=0.0)
     plant.recorder = PlantPart(parts / "plant.rrd", rid, indices=plant.hosted)
-    medium = Medium(scenario, lockstep=False, recorder=ChannelPart(parts / "medium.rrd", rid))
+    medium = Medium(scenario, lockstep=False, recorder=ChannelPart(parts / "medium.rrd", rid,
+                                                                    stats=STATS))
     agents = [Agent(scenario, i, lockstep=False, part=AgentPart(parts / f"agent-{i}.rrd", rid, i))
               for i in range(5)]
     bus = Bus()

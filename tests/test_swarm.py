@@ -131,7 +131,12 @@ def test_faults_in_the_medium_do_not_stop_the_run_and_are_counted(tmp_path):
         times, lost = _series(columns, f"/channel/{i}/uplink_lost", tmp_path)
         assert times[-1] == 20 * 10**9 and np.all(np.diff(lost) >= 0)
         assert 0 < lost[-1] <= link["uplink_lost"]
-    assert not [e for e in columns if e.startswith("/channel/raw")]
+    # the parts' compact entities are written out as the layout's, and not kept
+    assert not [e for e in columns if e.startswith(("/channel/raw", "/raw/"))]
+    for i in range(5):
+        assert {f"/vehicles/{i}/{name}" for name in ("sigma", "rho", "oscillator/x1",
+                                                     "position/y", "position/z")} <= set(columns)
+    assert "/world/vehicles" in columns
 
 
 def test_plan_refuses_duplicate_sysids_and_taken_ports():
