@@ -268,7 +268,7 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
         except SigningError as exc:
             raise SwarmError(str(exc)) from None
         common += ["--key", str(Path(options.key).resolve())]
-    py = [sys.executable, "-u", "-m"]
+    py = [sys.executable, "-P", "-u", "-m"]  # -P: see _child_path
     host = the_plan.host
     hosted = ["--vehicles", ",".join(map(str, the_plan.sitl))] if the_plan.external else []
     external = ["--external", ",".join(map(str, the_plan.external))] if the_plan.external \
@@ -321,6 +321,16 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
 
 def _span(indices: list[int]) -> str:
     return ", ".join(map(str, indices))
+
+
+def _child_path() -> str:
+    """The PYTHONPATH of a child started with ``exec``: the directory the launcher's own
+    ``sitl`` and ``chaoslink`` come from first. A child runs ``python -P -m sitl.…``
+    (-P: the working directory is not put first), so it runs the launcher's code, not
+    that of a checkout it was started beside (a ``python -m`` child would otherwise
+    take ``./chaoslink`` over the installed one)."""
+    root = str(Path(__file__).resolve().parent.parent)
+    return os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])])
 
 
 def agent_groups(the_plan: Plan, per_process: int) -> list[tuple[Slot, ...]]:
@@ -392,7 +402,8 @@ class _Supervisor:
                     child.argv, stdin=subprocess.DEVNULL,
                     stdout=subprocess.PIPE if medium else subprocess.DEVNULL, stderr=log,
                     start_new_session=True,  # no preexec_fn: we may have threads
-                    env={**os.environ, "PYTHONUNBUFFERED": "1", **env})
+                    env={**os.environ, "PYTHONUNBUFFERED": "1", **env,
+                         "PYTHONPATH": _child_path()})
             if medium:
                 os.set_blocking(child.process.stdout.fileno(), False)
         if medium:

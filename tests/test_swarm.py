@@ -32,9 +32,11 @@ CLI = [sys.executable, "-m", "chaoslink.cli"]
 PORTS = iter(range(24000, 40000, 500))
 
 
-def _swarm(*args, timeout=900):
-    return subprocess.run([*CLI, "swarm", *args, "--no-progress", "--base-port",
-                           str(next(PORTS))], capture_output=True, text=True, timeout=timeout, check=False)
+def _swarm(*args, timeout=900, cwd=None):
+    cli = CLI if cwd is None else [sys.executable, "-P", *CLI[1:]]  # not cwd's packages
+    return subprocess.run([*cli, "swarm", *args, "--no-progress", "--base-port",
+                           str(next(PORTS))], capture_output=True, text=True, timeout=timeout,
+                          check=False, cwd=cwd)
 
 
 @pytest.fixture(scope="module")
@@ -278,11 +280,19 @@ def test_a_dead_child_stops_the_swarm_and_is_named(tmp_path, per_process, proces
 def test_agents_sharing_a_process_fly_the_same_run(tmp_path):
     """Two agents per process (three agent processes for five vehicles): each is still its
     own MAVLink identity with its own tlog, and the run is the in-process one. (Started as
-    fresh interpreters, ``--start-method exec``: the full run forks, and gives it too.)"""
+    fresh interpreters, ``--start-method exec``: the full run forks, and gives it too.)
+    Launched beside another checkout whose packages do not import: the children run the
+    launcher's code all the same (a ``python -m`` child would take the working
+    directory's)."""
+    beside = tmp_path / "beside"
+    for package in ("chaoslink", "sitl"):
+        (beside / package).mkdir(parents=True)
+        (beside / package / "__init__.py").write_text(
+            f"raise ImportError('{package} of a checkout beside the run')\n")
     overrides = {"duration": 20.0, "coupling": "sampled", "exchange_period": 0.05}
     result = _swarm("static-five", "--duration", "20", "--exchange-period", "0.05",
                     "--agents-per-process", "2", "--start-method", "exec",
-                    "--out", str(tmp_path))
+                    "--out", str(tmp_path), cwd=beside)
     assert result.returncode == 0, result.stderr[-3000:]
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["swarm"]["agent_processes"] == 3 and s["swarm"]["start_method"] == ["exec"]
