@@ -294,7 +294,7 @@ class Part:
     out as them. Each ``send_columns`` has a fixed cost (about 0.35 ms of CPU here, and
     more on Rerun's own threads): one per signal per batch, the parts cost a swarm some
     6 % of its CPU per period in lockstep (5 sends a batch per agent, 2 N + 1 for the
-    plant), one per part they cost a tenth of that.
+    plant), one per part a fifth of that or less (README, Performance).
 
     ``add`` only buffers: the service calls :meth:`idle` when it has sent what it had
     to send (its timer), so building columns (milliseconds for a batch) never sits
