@@ -109,3 +109,20 @@ def test_replay_finds_the_same_answers_and_reports_a_changed_one(tmp_path):
     differ, _ = tool.replay(tape, 1, ["agent0"])
     assert differ["agent0"] == (1, k)
     assert tool.main(["replay", str(tape), "--repeats", "1", "--service", "agent0"]) == 1
+
+
+def test_the_parts_benchmark_prints_the_compact_parts_beside_a_send_per_signal():
+    """tools/bench_parts.py: every part, the swarm's and its baseline's CPU per row (both
+    measured: the baseline writes the same rows as the layout's entities)."""
+    out = subprocess.run([sys.executable, str(TOOLS / "bench_parts.py"), "--sizes", "3",
+                          "--rows", "40", "--batch", "10", "--repeats", "1"],
+                         capture_output=True, text=True, timeout=300, check=False)
+    assert out.returncode == 0, out.stderr[-2000:]
+    rows = {tuple(line.split()[:2]): line.split()[2:] for line in out.stdout.splitlines()[2:]}
+    assert set(rows) == {("agent", "1"), ("plant", "3"), ("emulator", "3")}, out.stdout
+    for key in (("agent", "1"), ("plant", "3")):
+        base, ours, ratio = rows[key]
+        assert float(base) > 0 and float(ours) > 0, out.stdout
+        assert ratio.endswith("×") and \
+            abs(float(ratio[:-1]) - float(base) / float(ours)) < 0.1 * float(ratio[:-1]) + 0.1
+    assert float(rows[("emulator", "3")][-1]) > 0, out.stdout
