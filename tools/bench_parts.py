@@ -30,14 +30,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from chaoslink.recording import (  # noqa: E402
+from chaoslink.recording import (
     AgentPart,
     ChannelPart,
     PlantPart,
     agent_columns,
     plant_columns,
 )
-from sitl.medium import STATS, LinkStats, stats_row  # noqa: E402
+from sitl.medium import STATS, LinkStats, stats_row
 
 
 class LayoutAgentPart(AgentPart):
@@ -106,8 +106,9 @@ def main() -> int:
         swarm = [per_row(ours(), row, args.rows) for _ in range(args.repeats)]
         b = statistics.median(base) if base else None
         s = statistics.median(swarm)
-        print(f"{name:<10} {n:>4} {('%.1f' % b) if b else '(compact before)':>30} {s:>16.1f} "
-              f"{(('%.1f×' % (b / s)) if b else ''):>7}")
+        baseline_text = f"{b:.1f}" if b else "(compact before)"
+        ratio = f"{b / s:.1f}×" if b else ""
+        print(f"{name:<10} {n:>4} {baseline_text:>30} {s:>16.1f} {ratio:>7}")
     return 0
 
 
