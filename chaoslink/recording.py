@@ -180,11 +180,15 @@ def plant_columns(rec: rr.RecordingStream, t: np.ndarray, p: np.ndarray,
                      columns=rr.Points2D.columns(positions=p.reshape(-1, 2))
                      .partition([count] * len(t)))
     if leader is not None:
-        rec.send_columns("world/leader", indexes=[_times(t)],
-                         columns=rr.Points2D.columns(positions=leader))
+        _leader_columns(rec, t, leader)
     for i in range(count):
         _scalars(rec, f"vehicles/{i}/position/y", t, p[:, i, 0])
         _scalars(rec, f"vehicles/{i}/position/z", t, p[:, i, 1])
+
+
+def _leader_columns(rec: rr.RecordingStream, t: np.ndarray, leader: np.ndarray) -> None:
+    rec.send_columns("world/leader", indexes=[_times(t)],
+                     columns=rr.Points2D.columns(positions=leader))
 
 
 def channel_columns(rec: rr.RecordingStream, t: np.ndarray, p: np.ndarray,
@@ -386,8 +390,7 @@ class PlantPart(Part):
         p = np.array(p, dtype=np.float64)
         _wide(self.rec, RAW_PLANT, t, _indexed(p, self.indices))
         if leader[0] is not None:
-            self.rec.send_columns("world/leader", indexes=[_times(t)],
-                                  columns=rr.Points2D.columns(positions=np.array(leader)))
+            _leader_columns(self.rec, t, np.array(leader))
 
 
 class ChannelPart(Part):
@@ -495,7 +498,9 @@ def merge_parts(path: Path, recording_id: str, scenario: Any, parts: list[Path],
                 chunks.extend(reader.stream(store=stores[0]).to_chunks())
         except Exception:  # noqa: BLE001  a part cut short by a crash: keep the others
             unreadable.append(str(part))
-    columns = _columns(chunks)
+    columns = _stored_columns(chunks)
+    layout = _compact_layout(columns)  # once: read below as the layout, then written out
+    _add_layout(columns, layout)
     if gaps:
         extra["gaps"] = json.dumps(recorded_gaps(columns))
     try:
@@ -510,7 +515,7 @@ def merge_parts(path: Path, recording_id: str, scenario: Any, parts: list[Path],
     static_world(rec, scenario)
     rec.send_chunks([c for c in chunks if not _entity(c).startswith("/raw/") and
                      (samples is None or not _entity(c).startswith("/channel/raw/"))])
-    _write_compact(rec, columns)
+    _write_compact(rec, columns, layout)
     if samples is not None:
         if f"/{RAW_GAINS}" in columns:
             _expand_channel(rec, columns, samples)
@@ -559,7 +564,14 @@ PROPERTIES = f"/__properties/{PROPERTY}"
 
 def _columns(chunks: list) -> dict:
     """Scalar-like columns per entity, ``{entity: [(times ns, {column: array})]}``; the
-    run properties under ``PROPERTIES``."""
+    run properties under ``PROPERTIES``; a compact part's also as the layout's."""
+    columns = _stored_columns(chunks)
+    _add_layout(columns, _compact_layout(columns))
+    return columns
+
+
+def _stored_columns(chunks: list) -> dict:
+    """:func:`_columns` as the chunks hold them (compact parts as they are)."""
     columns: dict[str, Any] = {}
     for chunk in chunks:
         batch = chunk.to_record_batch()
@@ -573,11 +585,15 @@ def _columns(chunks: list) -> dict:
         times = batch.column(TIMELINE).cast(pa.int64()).to_numpy()
         value_col = [n for n in batch.schema.names if n not in (TIMELINE, "rerun.controls.RowId")]
         columns.setdefault(entity, []).append((times, {n: batch.column(n) for n in value_col}))
-    for entity, (times, values) in _compact_layout(columns).items():
+    return columns
+
+
+def _add_layout(columns: dict, layout: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
+    """``layout`` (:func:`_compact_layout`) into ``columns`` as the layout's scalars."""
+    for entity, (times, values) in layout.items():
         column = pa.ListArray.from_arrays(np.arange(len(values) + 1, dtype=np.int32),
                                           pa.array(values, type=pa.float64()))
         columns.setdefault(entity, []).append((times, {"Scalars:scalars": column}))
-    return columns
 
 
 def _compact_layout(columns: dict) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -607,8 +623,10 @@ def _positions(columns: dict, entity: str) -> tuple[np.ndarray, list[int], np.nd
     return times, [int(i) for i in rows[0, :, 0]] if len(rows) else [], rows[:, :, 1:]
 
 
-def _write_compact(rec: rr.RecordingStream, columns: dict) -> None:
-    """The compact parts' rows as the layout's entities (the map's points too)."""
+def _write_compact(rec: rr.RecordingStream, columns: dict,
+                   layout: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
+    """The compact parts' rows as the layout's entities: ``layout``'s scalars
+    (:func:`_compact_layout`) and the map's points."""
     for entity, points in ((f"/{RAW_PLANT}", "world/vehicles"),
                            (f"/{RAW_EXTERNAL}", "world/vehicles/external")):
         if entity in columns:
@@ -616,7 +634,7 @@ def _write_compact(rec: rr.RecordingStream, columns: dict) -> None:
             rec.send_columns(points, indexes=[_ns_column(times)],
                              columns=rr.Points2D.columns(positions=p.reshape(-1, 2))
                              .partition([p.shape[1]] * len(times)))
-    for entity, (times, values) in _compact_layout(columns).items():
+    for entity, (times, values) in layout.items():
         rec.send_columns(entity, indexes=[_ns_column(times)],
                          columns=rr.Scalars.columns(scalars=values))
 
