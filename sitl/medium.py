@@ -345,7 +345,7 @@ class Medium:
         out = []
         while not self.finished and self.first_arrival:
             k = min(self.first_arrival)
-            complete = all((i, k) in self.h for i in range(self.count))
+            complete = self.samples_in.get(k, 0) == self.count  # (each agent counted once)
             if not complete and (k == 0 or now < self.first_arrival[k] + self._wait):
                 break  # period 0 waits for every agent: the start of the run
             del self.first_arrival[k]
@@ -357,8 +357,7 @@ class Medium:
             for i in range(self.count):
                 sample = self.h.get((i, k))
                 if sample is None:  # hold its latest sample (ex.HOLD_TIME), then H = 0
-                    older = [t for (j, t) in self.h if j == i and k - self.hold <= t < k]
-                    sample = self.h[(i, max(older))] if older else (0.0, 1.0)
+                    sample = self._latest_before(i, k)
                 h[i], sigma[i] = sample
             if len(self.latest_position) < self.count:
                 continue  # no fix from some vehicle yet: nothing to compute r from
@@ -372,6 +371,17 @@ class Medium:
             if self.tick > self.ticks_total:
                 self.finished, self.finished_at = True, self.now
         return out
+
+    def _latest_before(self, agent: int, k: int) -> tuple[float, float]:
+        """Real time: agent's latest sample before period k, at most ``hold`` periods old;
+        else H = 0 (a radio that is off). Looked up back from k - 1, where it usually is:
+        a scan of every sample kept, for each agent missing, was a tenth of the
+        emulator's CPU at twenty agents."""
+        for t in range(k - 1, k - self.hold - 1, -1):
+            sample = self.h.get((agent, t))
+            if sample is not None:
+                return sample
+        return (0.0, 1.0)
 
     def _local(self, fixes: list[tuple[int, int, int]]) -> np.ndarray:
         """GLOBAL_POSITION_INT (lat, lon, alt) of every vehicle into the site frame, at once."""
