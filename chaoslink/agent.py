@@ -50,6 +50,14 @@ goes round two loops side by side (agent → plant → agent, agent → medium �
 rather than one chain through all three. Each half computes exactly what it did in
 one chain; only the order of the datagrams changes.
 
+In real time every agent's sample for t_(k+1) is due at the same t_k, and the emulator
+relays r once the last of them is in: the sample goes out first. The chaos half of period
+k is computed when r_k comes (before t_k, on copies of the state), and at t_k the agent
+sends that sample alone; the period's record and setpoint follow on the next turn of
+its loop. What is computed is what it would be all at t_k (a late r_k is used at t_k,
+as before). On two cores with twenty agents the difference is the emulator's wait for
+the last sample: twenty agents' whole periods before, twenty sends now.
+
 In real time an r that is late or lost is replaced by the latest one (zero-order hold)
 for at most ``exchange.HOLD_TIME`` time units; beyond it the period has no r (r = 0):
 the oscillator runs uncoupled and the adaptive law's σ = m/n stays where it was (m and
@@ -221,6 +229,11 @@ class Agent:
         self.hold_periods = ex.hold_periods(self.period)
         self.overruns = 0                     # periods computed later than one period late
         self.grace = 0.5 * self.period / time_scale  # s a period waits for its r
+        # real time: the chaos half of period self.tick, computed when its r came (ahead of
+        # t_k), and what is left of the period once its sample has gone out (module
+        # docstring)
+        self.ahead: tuple | None = None
+        self.rest: tuple | None = None
         self.samples = Samples()
         self.keep_samples = keep_samples  # a process writes them to its part instead
         K.warm(self.setup, plant=False)
@@ -233,6 +246,8 @@ class Agent:
     # ------------------------------------------------------------------ service API
 
     def deadline(self) -> float:
+        if self.rest is not None:
+            return -math.inf  # the rest of a period whose sample just went out: now
         if self.state == "flying" and not self.lockstep and self.started_wall is not None:
             due = self._wall_of(self.tick)
             return min(self.next_retry, due if self.tick in self.signal else due + self.grace)
@@ -663,7 +678,12 @@ class Agent:
                          tick * self.period)
         if tick in self.sent_at:
             self.latency.append(now - self.sent_at.pop(tick))
-        self.signal[tick] = (float(message.data[0]), relay)
+        r = float(message.data[0])
+        if tick == self.tick and not self.lockstep and self.started_wall is not None and \
+                self.state == "flying" and tick < self.ticks_total and \
+                (tick not in self.signal or self.signal[tick][0] != r):  # (not a duplicate)
+            self._compute_ahead(tick, r)
+        self.signal[tick] = (r, relay)
 
     def _tx(self, tick: int, now: float | None = None):
         if now is not None and not self.lockstep and tick > 0:  # 0: before the clock starts
@@ -748,6 +768,8 @@ class Agent:
     def _realtime(self, now: float):
         self._vehicle_watch(now)
         out = self._link_watch(now)
+        if self.rest is not None:
+            out.extend(self._rest())
         while self.state == "flying" and self.started_wall is not None and \
                 now >= self._wall_of(self.tick):
             k = self.tick
@@ -758,10 +780,50 @@ class Agent:
             telem = self.telemetry[max(self.telemetry)] if self.telemetry else \
                 ex.Telemetry(np.zeros((1, 2)), np.zeros((1, 2)))
             scan = self.scans[max(self.scans)] if self.scans else None
+            scan = scan if self.scan_ticks and k % self.scan_ticks == 0 else None
             signal = self._signal_at(k)
-            out.extend(self._period(k, telem, scan if self.scan_ticks and
-                                    k % self.scan_ticks == 0 else None, signal, now))
+            ahead, self.ahead = self.ahead, None
+            if ahead is not None and ahead[0] == k and ahead[1] == signal[0]:
+                self.rest = (k, telem, scan, signal, (self.x, self.m, self.n))
+                out.append(self._sample_ahead(k, ahead, now))
+                break  # the sample alone, now; the rest of the period on the next turn
+            out.extend(self._period(k, telem, scan, signal, now))
         return out
+
+    def _compute_ahead(self, k: int, r: float) -> None:
+        """Real time: period k's chaos half as soon as r_k is in, on copies of the state;
+        at t_k only its sample is left to send (:meth:`_sample_ahead`). What is computed
+        is what :meth:`_chaos` would compute at t_k from the same r_k."""
+        x, m, n = self.x.copy(), self.m.copy(), self.n.copy()
+        K.chaos_steps(self.prm, x, m, n, np.array([r]), self.k_ex)
+        h, sigma = ex.transmit(x, m, n, self.sc)
+        message = chaos_tx(self.i, (k + 1) * self.period, h[0], sigma[0])
+        self.ahead = (k, r, (x, m, n), message, self.medium_link.encode(message))
+
+    def _sample_ahead(self, k: int, ahead: tuple, now: float):
+        """t_k, with period k's chaos half computed ahead: the state steps on and its
+        sample goes out first, before anything else of the period is done (the emulator,
+        and so every agent, waits on it)."""
+        _, _, (x, m, n), message, data = ahead
+        if not _bounded(x, m, n):
+            self.rest = None
+            self._chaos(k, self.signal[k])  # raises, as it does at t_k
+        self.x, self.m, self.n = x, m, n
+        self.tick = k + 1
+        self.sent_at[self.tick] = now
+        self.sent_at.pop(self.tick - 64, None)
+        self.last_tx = message
+        return ("medium", data, None)
+
+    def _rest(self):
+        """What is left of a period whose sample went out first: its record (of the
+        state at t_k) and its setpoint."""
+        (k, telem, scan, signal, before), self.rest = self.rest, None
+        if k % self.rec_ticks == 0:
+            self._record(k * self.period, np.array([signal[0]]), *before)
+        _prune(self.signal, k)
+        self.motion_tick = k + 1
+        return [self._motion(k, telem, scan, signal[1])]
 
     def _signal_at(self, k: int) -> tuple:
         """r_k, or the latest r held over (ex.hold_periods), or none (module docstring)."""
@@ -848,20 +910,25 @@ class Agent:
         self.tick = k + 1
         return [self._tx(self.tick, now)]
 
-    def _record(self, t: float, r: np.ndarray) -> None:
-        sigma = float(sigma_of(self.m, self.n, self.sc.estimator)[0])
-        h = float(self.x[0, 0])
+    def _record(self, t: float, r: np.ndarray, x: np.ndarray | None = None,
+                m: np.ndarray | None = None, n: np.ndarray | None = None) -> None:
+        """The state at t (the agent's own unless given) and r_k, to the samples, the
+        event detector and the part."""
+        x = self.x if x is None else x
+        sigma = float(sigma_of(self.m if m is None else m, self.n if n is None else n,
+                               self.sc.estimator)[0])
+        h = float(x[0, 0])
         rho = 0.0 if r[0] == 0.0 else h / float(r[0])
         s = self.samples
         events = self.detector.push(round(t * 1e9) / 1e9, sigma, rho)  # (np.rint's value)
         if self.keep_samples:  # in memory (tests, tools); a process keeps no history
             s.t.append(t)
-            s.x.append(self.x[0].copy())
+            s.x.append(x[0].copy())
             s.sigma.append(sigma)
             s.rho.append(rho)
             s.events.extend(events)
         if self.part is not None:
-            self.part.add(t, self.x[0].copy(), sigma, rho)
+            self.part.add(t, x[0].copy(), sigma, rho)
             if events:
                 self.part.events([e.as_dict() for e in events])
 

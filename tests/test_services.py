@@ -438,3 +438,76 @@ def test_real_time_runs_on_the_swarms_clock_not_on_a_vehicle_booted_long_ago():
     starts = [a.started_wall for a in agents]
     assert max(starts) - min(starts) < 0.02  # one clock for the whole swarm
     assert bus.now < 20.0  # the 4 s of simulation took about 4 s (of the bus's clock)
+
+
+def _decoded(data: bytes):
+    from chaoslink.protocol import Endpoint
+
+    [message] = Endpoint(250, 1).receive(data)
+    return message
+
+
+class Calls:
+    """A service whose every call's answer is kept, in order."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.answers = inner, []
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def on_datagram(self, link, data, peer, now):
+        out = list(self.inner.on_datagram(link, data, peer, now))
+        self.answers.append(out)
+        return out
+
+    def on_timer(self, now):
+        out = list(self.inner.on_timer(now))
+        self.answers.append(out)
+        return out
+
+
+def test_in_real_time_a_periods_sample_goes_out_alone_and_first_changing_no_number(
+        monkeypatch):
+    """In real time every agent's sample is due at the same t_k, and the emulator waits
+    for the last of them: an agent computes its chaos half when r_k comes (ahead of t_k)
+    and at t_k sends the sample alone, before the period's record and setpoint. The run
+    is the same, number for number, as one whose agents compute it all at t_k."""
+    scenario = load_scenario("five-robots", {"duration": 3.0, "coupling": "sampled",
+                                             "exchange_period": 0.05, "record_interval": 0.1})
+
+    def run(ahead: bool):
+        bus = Bus()
+        kept = {}
+        add = bus.add
+
+        def wrapped(name, service):
+            if name.startswith("agent"):
+                service = kept.setdefault(name, Calls(service))
+            add(name, service)
+
+        bus.add = wrapped
+        with monkeypatch.context() as patch:
+            if not ahead:
+                patch.setattr(Agent, "_compute_ahead", lambda self, k, r: None)
+            _, plant, medium, agents = _swarm(scenario, "px4", lockstep=False, max_time=60.0,
+                                              step=0.01, bus=bus)
+        assert medium.finished and all(a.done() for a in agents)
+        return agents, plant, kept
+
+    from chaoslink.protocol import TX as chaos_tx_name
+    from chaoslink.protocol import chaos_name
+
+    agents, plant, kept = run(ahead=True)
+    reference, reference_plant, _ = run(ahead=False)
+    for a, b in zip(agents, reference):
+        assert np.array_equal(np.array(a.samples.x), np.array(b.samples.x))
+        assert a.samples.sigma == b.samples.sigma and a.samples.rho == b.samples.rho
+        assert a.missed == b.missed and a.tick == b.tick
+    assert np.array_equal(plant.p, reference_plant.p)
+    for calls in kept.values():
+        sending = [out for out in calls.answers
+                   if any(link == "medium" and chaos_name(_decoded(data)) == chaos_tx_name
+                          for link, data, _ in out)]
+        alone = [out for out in sending if len(out) == 1]
+        assert len(alone) >= 0.9 * len(sending) > 50  # every period whose r was in time
