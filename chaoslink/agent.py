@@ -123,6 +123,7 @@ WINDOW = 64  # periods around ours an r may be stamped with (further: dropped, c
 POSITION_LIMIT = 1e7  # m: a LOCAL_POSITION_NED further out is not a position
 SPEED_LIMIT = 1e4     # m/s
 COMPANION = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+VEHICLE_ONLY, NONE = frozenset({"vehicle"}), frozenset()
 
 STATES = ("waiting", "configuring", "arming", "taking_off", "prestreaming", "moding", "flying",
           "probing", "done")
@@ -261,6 +262,12 @@ class Agent:
 
     def done(self) -> bool:
         return self.state == "done"
+
+    def passive(self) -> frozenset[str]:
+        """Real time, flying: the vehicle's telemetry need not wake the agent; the latest
+        is what a period uses at t_k, read then (chaoslink.transport). Only r and the
+        clock do."""
+        return VEHICLE_ONLY if self.state == "flying" and not self.lockstep else NONE
 
     def on_datagram(self, link: str, data: bytes, peer, now: float):
         out = []
@@ -986,6 +993,10 @@ class AgentGroup:
     def done(self) -> bool:
         return all(agent.done() for agent in self.agents.values())
 
+    def passive(self) -> frozenset[str]:
+        return frozenset(f"{agent.i}:{link}" for agent in self.agents.values()
+                         for link in agent.passive())
+
     def on_datagram(self, link: str, data: bytes, peer, now: float):
         index, _, name = link.partition(":")
         agent = self.agents[int(index)]
@@ -1081,8 +1092,10 @@ def main(argv: list[str] | None = None) -> int:
             prefix = f"{index}:" if several else ""  # one agent: its own links, no group
             transports[f"{prefix}vehicle"] = open_transport(vehicle)
             transports[f"{prefix}medium"] = open_transport(args.medium)
-        serve_process(AgentGroup(agents) if several else agents[0], transports,
-                      batch=not args.realtime)  # lockstep: throughput, not promptness
+        # batch policy in both clocks: an agent woken by the plant's or the emulator's
+        # datagrams waits for it to finish sending them (in real time, the r's of a
+        # period leave together, and the agents' clocks start together on r_0)
+        serve_process(AgentGroup(agents) if several else agents[0], transports, batch=True)
     except TransportError as exc:
         log.error("link lost: %s", exc)
         return 4

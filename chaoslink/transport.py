@@ -9,6 +9,17 @@ Everything else in chaoslink is sans-I/O: a :class:`Service` turns datagrams and
 ticks into datagrams to send; :func:`serve` is the one loop that owns the sockets. UDP
 sockets are drained on every wake-up (asyncio's default datagram endpoint was measured
 losing most packets under load here; a drained non-blocking socket did not).
+
+Every UDP datagram is handed to the service with the time the kernel received it (Linux
+SO_TIMESTAMPNS), not the time the process got round to it: on two cores shared by a
+swarm's processes the two differ by milliseconds, and a real-time agent starts its
+clock on the arrival of r for period 0 — twenty agents had clocks 17 ms apart, and the
+emulator waited on the latest every period.
+
+A service may name *passive* links (``Service.passive``): links whose datagrams never
+wake the loop, read instead on every wake-up, each still at the time it came. A
+real-time plant steps on its clock and uses the latest setpoints; it no longer wakes for
+each of twenty setpoints a period.
 """
 
 from __future__ import annotations
@@ -17,10 +28,13 @@ import array
 import ctypes
 import gc
 import logging
+import operator
 import os
 import selectors
 import signal
 import socket
+import struct
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,6 +50,8 @@ except ImportError:  # (Windows)
     _FIONREAD = None
 
 log = logging.getLogger(__name__)
+# Linux's SO_TIMESTAMPNS (asm-generic; Python does not name it): a datagram's receive time
+SO_TIMESTAMPNS = 35 if sys.platform == "linux" else None
 PEER_TIMEOUT = 30.0  # seconds a udpin peer stays a destination without sending
 PARENT_ENV = "CHAOSLINK_PARENT_PID"  # a launcher's pid: serve_process dies with it
 
@@ -81,6 +97,9 @@ class Transport(Protocol):
     def read(self) -> list[tuple[bytes, object]]: ...
     def send(self, data: bytes, peer: object | None = None) -> None: ...
     def close(self) -> None: ...
+
+
+_TIMESPEC = struct.Struct("qq")
 
 
 @dataclass
@@ -134,6 +153,40 @@ class UdpTransport:
             if self.address.kind == "udpin":
                 self.peers[peer] = now
             out.append((data, peer))
+            if not self._queued():
+                return out
+
+    def stamp(self) -> bool:
+        """Have the kernel stamp each datagram with the time it came (for
+        :meth:`read_stamped`); False where it cannot."""
+        if SO_TIMESTAMPNS is None:
+            return False
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        except OSError:
+            return False
+        return True
+
+    def read_stamped(self, now: float, clock_offset: float) -> list[tuple[bytes, object, float]]:
+        """Every datagram queued, with the time it came on the service's clock: ``now``
+        less its age by the kernel's stamp (``clock_offset``: the wall clock less the
+        service's, now); one the kernel did not stamp came ``now``."""
+        out = []
+        while True:
+            try:
+                data, ancillary, _, peer = self.sock.recvmsg(65536, 64)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except ConnectionRefusedError:
+                continue
+            at = now
+            for level, kind, value in ancillary:
+                if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(value) >= 16:
+                    seconds, nanoseconds = _TIMESPEC.unpack_from(value)
+                    at = min(now, seconds + nanoseconds * 1e-9 - clock_offset)
+            if self.address.kind == "udpin":
+                self.peers[peer] = now
+            out.append((data, peer, at))
             if not self._queued():
                 return out
 
@@ -269,28 +322,74 @@ class Service(Protocol):
     def deadline(self) -> float: ...
     def done(self) -> bool: ...
     def idle(self) -> None: ...  # optional: called with nothing left to send
+    def passive(self) -> frozenset[str]: ...  # optional: links that need not wake it (now)
 
 
 def serve(service: Service, transports: dict[str, Transport], *,
           clock: Callable[[], float] = time.monotonic,
           stop: Callable[[], bool] = lambda: False) -> None:
-    """Run ``service`` on ``transports`` until it is done or ``stop()`` says so."""
-    selector = selectors.DefaultSelector()
+    """Run ``service`` on ``transports`` until it is done or ``stop()`` says so.
+
+    Each datagram is handed over at the time it came where the kernel can say (UDP on
+    Linux), else at the time it was read; those read on one wake-up in the order they
+    came. A datagram that came while the service was busy is so handed a time before
+    the one its last timer call was: the time of each event, not of its handling."""
+    waking = selectors.DefaultSelector()   # the links that wake the loop
+    quiet = selectors.DefaultSelector()    # passive ones, read on every wake-up
     for name, transport in transports.items():
-        selector.register(transport.fileno(), selectors.EVENT_READ, name)
+        waking.register(transport.fileno(), selectors.EVENT_READ, name)
+    stamped = {name for name, t in transports.items()
+               if hasattr(t, "stamp") and t.stamp()}
     idle = getattr(service, "idle", None)
+    passive_now = getattr(service, "passive", None)
+    passive: frozenset[str] = frozenset()
     try:
         while not service.done() and not stop():
+            if passive_now is not None:
+                wanted = frozenset(passive_now()) & stamped
+                if wanted != passive:
+                    _move(transports, waking, quiet, passive - wanted, wanted - passive)
+                    passive = wanted
             wait = max(0.0, min(service.deadline() - clock(), 0.5))
-            for key, _ in selector.select(wait):
-                link = key.data
-                for data, peer in transports[link].read():
-                    _send(transports, service.on_datagram(link, data, peer, clock()))
+            ready = waking.select(wait)
+            if passive:
+                ready += quiet.select(0)
+            if ready:
+                _hand_over(service, transports, ready, stamped, clock())
             _send(transports, service.on_timer(clock()))
             if idle is not None:
                 idle()
     finally:
-        selector.close()
+        waking.close()
+        quiet.close()
+
+
+def _move(transports, waking, quiet, back: frozenset, away: frozenset) -> None:
+    """Links ``back`` wake the loop again, links ``away`` no longer do."""
+    for name in back:
+        quiet.unregister(transports[name].fileno())
+        waking.register(transports[name].fileno(), selectors.EVENT_READ, name)
+    for name in away:
+        waking.unregister(transports[name].fileno())
+        quiet.register(transports[name].fileno(), selectors.EVENT_READ, name)
+
+
+def _hand_over(service, transports, ready, stamped, now: float) -> None:
+    """Every datagram waiting on the ``ready`` links, to the service in the order they
+    came."""
+    offset = time.time() - now  # the wall clock's lead on the service's, for the stamps
+    came = []
+    for key, _ in ready:
+        link, transport = key.data, transports[key.data]
+        if link in stamped:
+            came.extend((at, link, data, peer)
+                        for data, peer, at in transport.read_stamped(now, offset))
+        else:
+            came.extend((now, link, data, peer) for data, peer in transport.read())
+    if len(came) > 1:
+        came.sort(key=operator.itemgetter(0))
+    for at, link, data, peer in came:
+        _send(transports, service.on_datagram(link, data, peer, at))
 
 
 def serve_process(service: Service, transports: dict[str, Transport], *,
@@ -300,11 +399,13 @@ def serve_process(service: Service, transports: dict[str, Transport], *,
     the garbage collector's way, so no long collection pauses a run. ``on_wake`` runs
     on every wake-up (progress reports).
 
-    ``batch``: the scheduler's batch policy (Linux SCHED_BATCH) for a process whose
-    datagrams need throughput, not a prompt answer (a lockstep agent): woken by one, it
-    waits for the process that sent it to block instead of preempting it, so the plant
-    and the emulator send all of a period's datagrams before the agents run. Where the
-    policy does not exist nothing changes."""
+    ``batch``: the scheduler's batch policy (Linux SCHED_BATCH) for a process that need
+    not preempt the one that woke it (an agent): woken by a datagram, it waits for the
+    sender to block instead of preempting it, so the plant and the emulator send all of a
+    period's datagrams before the agents run. In real time that matters twice: the
+    agents' clocks start on r_0's arrival, and an emulator preempted after each of its
+    twenty r_0's gave them clocks up to 9.5 ms apart (0.2–1.8 ms with the policy). Where
+    the policy does not exist nothing changes."""
     if batch:
         _batch_policy()
     stopping: list[bool] = []

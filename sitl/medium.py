@@ -129,6 +129,7 @@ class Medium:
                                            signing=signing_for(self.key, 1 + i, self.clock))
                                   for i in range(self.count)]
         self.vehicle_links = {f"vehicle-{i}": i for i in range(self.count)}  # link → vehicle
+        self.position_links = frozenset(self.vehicle_links)
         self.agent_peer: dict[int, object] = {}
         self.byes: set[int] = set()  # agents that have their last r and are gone
         self.h: dict[tuple[int, int], tuple[float, float]] = {}
@@ -167,6 +168,12 @@ class Medium:
         if not self.lockstep and self.first_arrival:
             return min(self.next_hello, min(self.first_arrival.values()) + self._wait)
         return self.next_hello
+
+    def passive(self) -> frozenset[str]:
+        """Real time: the vehicles' positions need not wake the emulator (the latest is
+        what a period uses, read on every wake-up: chaoslink.transport); the agents'
+        samples do."""
+        return frozenset() if self.lockstep else self.position_links
 
     def done(self) -> bool:
         """Finished, and past the linger in which lost last replies are still answered, or

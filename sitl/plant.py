@@ -235,6 +235,7 @@ class Plant:
         self.vehicles = [Vehicle(i, row, Endpoint(i + 1, 1, signing=signing_for(key, 0, clock)),
                                  adapter) for row, i in enumerate(self.hosted)]
         self.by_link = {self.link(vehicle.index): vehicle for vehicle in self.vehicles}
+        self.links = frozenset(self.by_link)
         self.sim_streams = [m for m in SIM_STREAMS  # the range finder: where obstacles are
                             if m != mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE
                             or self.kind == "leader"]
@@ -270,6 +271,12 @@ class Plant:
 
     def done(self) -> bool:
         return self.done_flag
+
+    def passive(self) -> frozenset[str]:
+        """Real time, once the clock runs: no vehicle link wakes the plant. It steps on
+        its clock, and each datagram, read then, applies from when it came
+        (chaoslink.transport), as it would have awake."""
+        return self.links if self.started and not self.lockstep else frozenset()
 
     def on_datagram(self, link: str, data: bytes, peer, now: float):
         vehicle = self.by_link[link]

@@ -312,10 +312,11 @@ def test_agents_sharing_a_process_fly_the_same_run(tmp_path):
 
 
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
-def test_lockstep_agents_run_under_the_batch_policy_and_nothing_else_does(tmp_path, mode):
-    """Lockstep: a woken agent does not preempt the plant or the emulator halfway through
-    sending a period's datagrams (SCHED_BATCH: README, Performance). Real time keeps the
-    default policy: there an agent answers at once."""
+def test_agents_run_under_the_batch_policy_and_nothing_else_does(tmp_path, mode):
+    """A woken agent does not preempt the plant or the emulator halfway through sending a
+    period's datagrams (SCHED_BATCH: README, Performance), in either clock: in real time
+    the agents' clocks start on r_0's arrival, and an emulator preempted after each r_0
+    gave them clocks milliseconds apart."""
     extra = ["--realtime", "--time-scale", "1"] if mode == "realtime" else []
     process = subprocess.Popen([*CLI, "swarm", "static-five", "--duration", "100000",
                                 "--base-port", str(next(PORTS)), "--out", str(tmp_path),
@@ -331,9 +332,8 @@ def test_lockstep_agents_run_under_the_batch_policy_and_nothing_else_does(tmp_pa
     finally:
         process.send_signal(signal.SIGTERM)
         process.communicate(timeout=60)
-    agent = os.SCHED_BATCH if mode == "lockstep" else os.SCHED_OTHER
     assert policies == {"plant": os.SCHED_OTHER, "medium": os.SCHED_OTHER,
-                        **{f"agent {i}": agent for i in range(5)}}, policies
+                        **{f"agent {i}": os.SCHED_BATCH for i in range(5)}}, policies
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])

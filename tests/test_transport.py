@@ -3,6 +3,7 @@
 import os
 import selectors
 import socket
+import sys
 import threading
 import time
 
@@ -179,3 +180,116 @@ def test_serial_device_through_a_pty():
 def test_a_missing_serial_device_is_a_clear_error():
     with pytest.raises(TransportError, match="cannot open /dev/does-not-exist"):
         StreamTransport(parse("/dev/does-not-exist,57600"))
+
+
+class _Kept:
+    """A service that keeps (link, data, the time it was handed, the time it was handed at)
+    for every datagram; ``passive`` links need not wake it; a datagram b"busy" keeps it
+    busy for 0.2 s."""
+
+    def __init__(self, passive=frozenset(), tick: float = 0.3) -> None:
+        self.got, self.quiet, self.tick = [], frozenset(passive), tick
+        self.stopped = False
+        self.next_timer = time.monotonic() + tick
+        self.timers = 0
+
+    def on_datagram(self, link, data, peer, now):
+        self.got.append((link, data, now, time.monotonic()))
+        if data == b"busy":
+            time.sleep(0.2)
+        return []
+
+    def on_timer(self, now):
+        if now >= self.next_timer:
+            self.next_timer, self.timers = now + self.tick, self.timers + 1
+        return []
+
+    def deadline(self):
+        return self.next_timer
+
+    def done(self):
+        return self.stopped
+
+    def passive(self):
+        return self.quiet
+
+
+def _serving(service, links: list[str]):
+    from chaoslink.transport import serve
+
+    transports = {name: UdpTransport(parse("udpin:127.0.0.1:0")) for name in links}
+    thread = threading.Thread(target=serve, args=(service, transports), daemon=True)
+    thread.start()
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def send(link: str, data: bytes) -> float:
+        sent = time.monotonic()
+        sender.sendto(data, ("127.0.0.1", transports[link].port))
+        return sent
+
+    def wait_for(count: int) -> None:
+        deadline = time.monotonic() + 5.0
+        while len(service.got) < count and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert len(service.got) >= count
+
+    def stop() -> None:
+        service.stopped = True
+        send(links[0], b"bye")  # wake it to see it
+        thread.join(5.0)
+        sender.close()
+        for t in transports.values():
+            t.close()
+
+    return send, wait_for, stop
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SO_TIMESTAMPNS: Linux")
+def test_a_datagram_is_handed_over_at_the_time_it_came_not_when_it_was_read():
+    """A service busy for 0.2 s reads what came meanwhile late; it is handed over with
+    the kernel's time of arrival (a real-time agent starts its clock on one)."""
+    service = _Kept()
+    send, wait_for, stop = _serving(service, ["a"])
+    try:
+        send("a", b"warm")  # (the kernel may stamp the very first datagrams late)
+        wait_for(1)
+        send("a", b"busy")
+        wait_for(2)
+        came = send("a", b"late")
+        wait_for(3)
+        _, data, now, handed = service.got[2]
+        assert data == b"late"
+        assert handed - came > 0.1  # read once the service was done being busy ...
+        assert abs(now - came) < 0.02  # ... at the time it came
+    finally:
+        stop()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SO_TIMESTAMPNS: Linux")
+def test_a_passive_link_never_wakes_the_loop_and_is_read_first_in_the_order_things_came():
+    service = _Kept(passive={"quiet"})
+    send, wait_for, stop = _serving(service, ["quiet", "loud"])
+    try:
+        send("loud", b"warm")
+        send("quiet", b"warm")
+        wait_for(2)
+        timers = service.timers
+        while service.timers == timers:  # just after a timer's wake-up: 0.3 s to the next
+            time.sleep(0.002)
+        timers = service.timers
+        quiet = send("quiet", b"q")
+        time.sleep(0.05)
+        loud = send("loud", b"l")
+        wait_for(4)
+        (l1, d1, now1, handed1), (l2, d2, now2, _) = service.got[2:4]
+        assert (l1, d1, l2, d2) == ("quiet", b"q", "loud", b"l")  # the order they came
+        assert handed1 >= loud  # the quiet one did not wake the loop: the loud one did
+        assert abs(now1 - quiet) < 0.02 and abs(now2 - loud) < 0.02
+        due = service.next_timer
+        alone = send("quiet", b"alone")  # with nothing loud: read on the timer's wake-up
+        wait_for(5)
+        _, data, now, handed = service.got[4]
+        assert data == b"alone" and abs(now - alone) < 0.02
+        assert handed >= due - 0.002 and service.timers > timers
+    finally:
+        stop()
