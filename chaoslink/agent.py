@@ -123,7 +123,7 @@ WINDOW = 64  # periods around ours an r may be stamped with (further: dropped, c
 POSITION_LIMIT = 1e7  # m: a LOCAL_POSITION_NED further out is not a position
 SPEED_LIMIT = 1e4     # m/s
 COMPANION = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
-VEHICLE_ONLY, NONE = frozenset({"vehicle"}), frozenset()
+VEHICLE_ONLY, NO_LINKS = frozenset({"vehicle"}), frozenset()  # (passive links)
 
 STATES = ("waiting", "configuring", "arming", "taking_off", "prestreaming", "moding", "flying",
           "probing", "done")
@@ -247,7 +247,7 @@ class Agent:
     # ------------------------------------------------------------------ service API
 
     def deadline(self) -> float:
-        if self.rest is not None:
+        if self.rest is not None and self.state == "flying":
             return -math.inf  # the rest of a period whose sample just went out: now
         if self.state == "flying" and not self.lockstep and self.started_wall is not None:
             due = self._wall_of(self.tick)
@@ -267,7 +267,7 @@ class Agent:
         """Real time, flying: the vehicle's telemetry need not wake the agent; the latest
         is what a period uses at t_k, read then (chaoslink.transport). Only r and the
         clock do."""
-        return VEHICLE_ONLY if self.state == "flying" and not self.lockstep else NONE
+        return VEHICLE_ONLY if self.state == "flying" and not self.lockstep else NO_LINKS
 
     def on_datagram(self, link: str, data: bytes, peer, now: float):
         out = []
