@@ -1095,7 +1095,8 @@ def main(argv: list[str] | None = None) -> int:
         # batch policy in both clocks: an agent woken by the plant's or the emulator's
         # datagrams waits for it to finish sending them (in real time, the r's of a
         # period leave together, and the agents' clocks start together on r_0)
-        serve_process(AgentGroup(agents) if several else agents[0], transports, batch=True)
+        serve_process(AgentGroup(agents) if several else agents[0], transports, batch=True,
+                      stamps=args.realtime)
     except TransportError as exc:
         log.error("link lost: %s", exc)
         return 4

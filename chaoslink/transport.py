@@ -10,13 +10,15 @@ ticks into datagrams to send; :func:`serve` is the one loop that owns the socket
 sockets are drained on every wake-up (asyncio's default datagram endpoint was measured
 losing most packets under load here; a drained non-blocking socket did not).
 
-Every UDP datagram is handed to the service with the time the kernel received it (Linux
-SO_TIMESTAMPNS), not the time the process got round to it: on two cores shared by a
-swarm's processes the two differ by milliseconds, and a real-time agent starts its
-clock on the arrival of r for period 0 — twenty agents had clocks 17 ms apart, and the
-emulator waited on the latest every period.
+In real time (``serve(stamps=True)``) every UDP datagram is handed to the service with
+the time the kernel received it (Linux SO_TIMESTAMPNS), not the time the process got
+round to it: on two cores shared by a swarm's processes the two differ by milliseconds,
+and a real-time agent starts its clock on the arrival of r for period 0 — twenty agents
+had clocks 17 ms apart, and the emulator waited on the latest every period. Lockstep
+needs no wall-clock times and reads as it always did (with the stamps, a five-robots
+run was 12 % slower, 118–125 s against 134–143 s, cause not found).
 
-A service may name *passive* links (``Service.passive``): links whose datagrams never
+In real time a service may also name *passive* links (``Service.passive``): links whose datagrams never
 wake the loop, read instead on every wake-up, each still at the time it came. A
 real-time plant steps on its clock and uses the latest setpoints; it no longer wakes for
 each of twenty setpoints a period.
@@ -327,21 +329,23 @@ class Service(Protocol):
 
 def serve(service: Service, transports: dict[str, Transport], *,
           clock: Callable[[], float] = time.monotonic,
-          stop: Callable[[], bool] = lambda: False) -> None:
+          stop: Callable[[], bool] = lambda: False, stamps: bool = False) -> None:
     """Run ``service`` on ``transports`` until it is done or ``stop()`` says so.
 
-    Each datagram is handed over at the time it came where the kernel can say (UDP on
-    Linux), else at the time it was read; those read on one wake-up in the order they
-    came. A datagram that came while the service was busy is so handed a time before
-    the one its last timer call was: the time of each event, not of its handling."""
+    ``stamps`` (real time): each datagram is handed over at the time it came where the
+    kernel can say (UDP on Linux), else at the time it was read; those read on one
+    wake-up in the order they came. A datagram that came while the service was busy is
+    so handed a time before the one its last timer call was: the time of each event,
+    not of its handling. Without it (lockstep: the clock is the swarm's, not the wall's)
+    each datagram is handed over as it is read, and no link is passive."""
     waking = selectors.DefaultSelector()   # the links that wake the loop
     quiet = selectors.DefaultSelector()    # passive ones, read on every wake-up
     for name, transport in transports.items():
         waking.register(transport.fileno(), selectors.EVENT_READ, name)
     stamped = {name for name, t in transports.items()
-               if hasattr(t, "stamp") and t.stamp()}
+               if stamps and hasattr(t, "stamp") and t.stamp()}
     idle = getattr(service, "idle", None)
-    passive_now = getattr(service, "passive", None)
+    passive_now = getattr(service, "passive", None) if stamped else None
     passive: frozenset[str] = frozenset()
     try:
         while not service.done() and not stop():
@@ -354,8 +358,13 @@ def serve(service: Service, transports: dict[str, Transport], *,
             ready = waking.select(wait)
             if passive:
                 ready += quiet.select(0)
-            if ready:
+            if ready and stamped:
                 _hand_over(service, transports, ready, stamped, clock())
+            else:
+                for key, _ in ready:
+                    link = key.data
+                    for data, peer in transports[link].read():
+                        _send(transports, service.on_datagram(link, data, peer, clock()))
             _send(transports, service.on_timer(clock()))
             if idle is not None:
                 idle()
@@ -393,11 +402,12 @@ def _hand_over(service, transports, ready, stamped, now: float) -> None:
 
 
 def serve_process(service: Service, transports: dict[str, Transport], *,
-                  on_wake: Callable[[], None] | None = None, batch: bool = False) -> None:
+                  on_wake: Callable[[], None] | None = None, batch: bool = False,
+                  stamps: bool = False) -> None:
     """:func:`serve` as a process's main loop: SIGTERM and SIGINT end it cleanly (the
     caller's ``finally`` closes its files), and the set-up's objects are frozen out of
     the garbage collector's way, so no long collection pauses a run. ``on_wake`` runs
-    on every wake-up (progress reports).
+    on every wake-up (progress reports); ``stamps``: :func:`serve`'s (real time).
 
     ``batch``: the scheduler's batch policy (Linux SCHED_BATCH) for a process that need
     not preempt the one that woke it (an agent): woken by a datagram, it waits for the
@@ -421,7 +431,7 @@ def serve_process(service: Service, transports: dict[str, Transport], *,
             on_wake()
         return bool(stopping)
 
-    serve(service, transports, stop=stop)
+    serve(service, transports, stop=stop, stamps=stamps)
 
 
 def _batch_policy() -> None:

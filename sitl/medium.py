@@ -577,7 +577,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"progress {medium.tick} {medium.ticks_total + 1}", flush=True)
 
     try:
-        serve_process(medium, transports, on_wake=progress if args.progress else None)
+        serve_process(medium, transports, on_wake=progress if args.progress else None,
+                      stamps=args.realtime)
     except SimulationError as exc:
         log.error("%s", exc)
         return 5

@@ -881,7 +881,7 @@ def main(argv: list[str] | None = None) -> int:
                                                     f"{port_of(args.base_port, i)}"))
                   for i in plant.hosted}
     try:
-        serve_process(plant, transports)
+        serve_process(plant, transports, stamps=realtime)
     finally:
         if recorder is not None:
             recorder.close()

@@ -218,7 +218,8 @@ def _serving(service, links: list[str]):
     from chaoslink.transport import serve
 
     transports = {name: UdpTransport(parse("udpin:127.0.0.1:0")) for name in links}
-    thread = threading.Thread(target=serve, args=(service, transports), daemon=True)
+    thread = threading.Thread(target=serve, args=(service, transports),
+                              kwargs={"stamps": True}, daemon=True)
     thread.start()
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 
