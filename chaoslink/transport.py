@@ -15,8 +15,7 @@ the time the kernel received it (Linux SO_TIMESTAMPNS), not the time the process
 round to it: on two cores shared by a swarm's processes the two differ by milliseconds,
 and a real-time agent starts its clock on the arrival of r for period 0 — twenty agents
 had clocks 17 ms apart, and the emulator waited on the latest every period. Lockstep
-needs no wall-clock times and reads as it always did (with the stamps, a five-robots
-run was 12 % slower, 118–125 s against 134–143 s, cause not found).
+needs no wall-clock times and reads as it always did.
 
 In real time a service may also name *passive* links (``Service.passive``): links whose datagrams never
 wake the loop, read instead on every wake-up, each still at the time it came. A

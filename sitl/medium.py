@@ -381,9 +381,8 @@ class Medium:
 
     def _latest_before(self, agent: int, k: int) -> tuple[float, float]:
         """Real time: agent's latest sample before period k, at most ``hold`` periods old;
-        else H = 0 (a radio that is off). Looked up back from k - 1, where it usually is:
-        a scan of every sample kept, for each agent missing, was a tenth of the
-        emulator's CPU at twenty agents."""
+        else H = 0 (a radio that is off). Looked up back from k - 1, where it usually is,
+        not by a scan of every sample kept (20 agents × 64 periods, per agent missing)."""
         for t in range(k - 1, k - self.hold - 1, -1):
             sample = self.h.get((agent, t))
             if sample is not None:
