@@ -17,10 +17,10 @@ and a real-time agent starts its clock on the arrival of r for period 0 — twen
 had clocks 17 ms apart, and the emulator waited on the latest every period. Lockstep
 needs no wall-clock times and reads as it always did.
 
-In real time a service may also name *passive* links (``Service.passive``): links whose datagrams never
-wake the loop, read instead on every wake-up, each still at the time it came. A
-real-time plant steps on its clock and uses the latest setpoints; it no longer wakes for
-each of twenty setpoints a period.
+In real time a service may also name *passive* links (``Service.passive``): links whose
+datagrams never wake the loop, read instead on every wake-up, each still at the time it
+came (so only where the kernel stamps them). A real-time plant steps on its clock and
+uses the latest setpoints; it no longer wakes for each of twenty setpoints a period.
 """
 
 from __future__ import annotations
