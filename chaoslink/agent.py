@@ -160,6 +160,7 @@ class Agent:
         self.offsets = self.setup.offsets[rows]
         self.prm = K._parameters(self.setup)
         self.k_ex = max(1, self.setup.exchange_every or 1)
+        self.r_held = np.zeros(1)  # r_k held over period k: one array, written each period
         self.period = self.k_ex * scenario.dt
         self.ticks_total = self.setup.n_steps // self.k_ex
         self.rec_ticks = max(1, self.setup.record_every // self.k_ex)
@@ -897,7 +898,8 @@ class Agent:
     def _chaos(self, k: int, signal, now: float | None = None):
         """Record at t_k, integrate over the period with r_k held, transmit for t_{k+1}."""
         r, _relay = signal
-        r_held = np.array([r])
+        r_held = self.r_held
+        r_held[0] = r
         if k % self.rec_ticks == 0:
             self._record(k * self.period, r_held)
         _prune(self.signal, min(k, self.motion_tick))

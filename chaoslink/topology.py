@@ -223,7 +223,7 @@ class EventDetector:
         settle, large = levels[-n["settle"]:], levels[-n["large"]:]
         spread = max(settle) - min(settle) if len(settle) == n["settle"] else math.inf
         low, high = (min(large), max(large)) if len(large) == n["large"] else (-math.inf, math.inf)
-        jump_t, jump_sign = _jump_tail(list(self._t), list(self._lr), n["jump"],
+        jump_t, jump_sign = _jump_tail(self._t, self._lr, n["jump"],
                                        self.detector.jump_threshold)
         return self.step(t, level, median(self._dev), spread, low, high, jump_t, jump_sign)
 
@@ -291,18 +291,21 @@ class EventDetector:
         return Event(t=t, agent=self.agent, kind=kind, t_change=t_change)
 
 
-def _jump_tail(t: list[float], lr: list[float], n: int, threshold: float) -> tuple[float, float]:
-    """The test of :func:`_jumps` for the newest sample only."""
+def _jump_tail(t: deque, lr: deque, n: int, threshold: float) -> tuple[float, float]:
+    """The test of :func:`_jumps` for the newest sample only (the last 2n + 2 samples)."""
     if len(lr) < 2 * n + 2:
         return math.nan, 0.0
-    inc = [b - a for a, b in zip(lr[:-1], lr[1:])]
-    step = inc[n]
+    step = lr[n + 1] - lr[n]
     mag = abs(step)
+    if not mag >= threshold:  # most samples: no step worth a look (the rest is costlier)
+        return math.nan, 0.0
+    lr = list(lr)
+    inc = [b - a for a, b in zip(lr[:-1], lr[1:])]
     pre = max(abs(v) for v in inc[:n])
     post = max(abs(v) for v in inc[n + 1:])
     sign = math.copysign(1.0, step) if step != 0 else 0.0
     held = sign * (median(lr[n + 1:]) - median(lr[:n + 1]))
-    if mag >= threshold and pre < 0.4 * mag and post < 0.7 * mag and held > 0.6 * mag:
+    if pre < 0.4 * mag and post < 0.7 * mag and held > 0.6 * mag:
         return t[n + 1], sign
     return math.nan, 0.0
 
