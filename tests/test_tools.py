@@ -3,6 +3,7 @@ tools/profile_services.py count is what ran (real processes, real /proc)."""
 
 import importlib.util
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -126,3 +127,26 @@ def test_the_parts_benchmark_prints_the_compact_parts_beside_a_send_per_signal()
         assert ratio.endswith("×") and \
             abs(float(ratio[:-1]) - float(base) / float(ours)) < 0.1 * float(ratio[:-1]) + 0.1
     assert float(rows[("emulator", "3")][-1]) > 0, out.stdout
+
+
+@pytest.mark.skipif(not all(map(shutil.which, ("valgrind", "setarch", "cc"))),
+                    reason="tools/footprint.py needs valgrind and a C compiler")
+def test_footprint_counts_the_same_code_the_same_twice(tmp_path, capsys):
+    """tools/footprint.py: the counts of two runs of the same code on the same tape agree
+    to well within the 1-3 % that the changes it is for save (its reason to exist: wall
+    time does not), and they are the agent's own (well above the writes' taken out)."""
+    tape = tmp_path / "ring.tape"
+    _tool("replay").record(tape, 2, 400, None)
+    tool = _tool("footprint")
+    root = str(TOOLS.parent)
+    sys_argv = sys.argv
+    sys.argv = ["footprint", str(tape), "--calls", "100", "--roots", root, root]
+    try:
+        assert tool.main() == 0
+    finally:
+        sys.argv = sys_argv
+    rows = [line.split() for line in capsys.readouterr().out.splitlines()[2:]]
+    assert len(rows) == 2
+    (ir_a, _, l2_a), (ir_b, _, l2_b) = [tuple(map(float, row[1:4])) for row in rows]
+    assert ir_a > 50_000 and l2_a > 500  # an agent's period: ~500 k instructions here
+    assert abs(ir_a - ir_b) / ir_a < 0.005 and abs(l2_a - l2_b) / l2_a < 0.02

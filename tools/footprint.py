@@ -1,0 +1,164 @@
+"""What one service's period costs, counted rather than timed: instructions and cache misses.
+
+    python tools/footprint.py TAPE [--service agent0] [--calls 1000] [--evict 2]
+    python tools/footprint.py TAPE --roots /path/to/baseline-checkout .
+
+``TAPE`` is a lockstep run kept by ``tools/replay.py record``. Its calls on one service
+(plant, emulator or agent 0) are replayed under Valgrind's callgrind with its cache
+simulator set to this machine's first-level caches and its 1 MiB second-level cache as
+the last level; only the replayed calls are counted (a client request, from a small C
+helper built on first use). Before each call 2 MiB are written (``--evict``): over UDP
+the other processes have run on this core in between, and a period starts on a
+second-level cache that holds nothing of it. The misses counted are then the lines a
+period brings in: what it pays from the shared third level at a good hour, from memory
+at a slow one. The writes' own counts are taken in a run with no calls and subtracted.
+
+Why counts: on this machine the wall time of the same replay moves twofold with the
+hour (``tools/replay.py``'s figures), which buries changes of a few per cent. The counts
+do not move with it: hash seed 0 and no address randomisation (``setarch -R``); two runs
+of the same code agree to about 0.3 %. ``--roots`` runs each checkout's code (its
+``chaoslink`` and ``sitl`` first on the path) on the same tape, side by side, in one
+run. Needs ``valgrind`` and a C compiler (Debian: ``apt install valgrind gcc``); one run
+of 1000 calls takes about a minute, two run at once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import ctypes
+import gc
+import os
+import pickle
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+HELPER_C = """#include <valgrind/callgrind.h>
+void start(void) { CALLGRIND_ZERO_STATS; CALLGRIND_START_INSTRUMENTATION; }
+void stop(void) { CALLGRIND_STOP_INSTRUMENTATION; CALLGRIND_DUMP_STATS; }
+"""
+# this machine: L1i 32 KiB 8-way, L1d 48 KiB 12-way, L2 1 MiB 16-way (lscpu, sysfs)
+CACHES = ["--I1=32768,8,64", "--D1=49152,12,64", "--LL=1048576,16,64"]
+EVENTS = ("Ir", "Dr", "Dw", "I1mr", "D1mr", "D1mw", "ILmr", "DLmr", "DLmw")
+WARM = 200  # calls replayed uncounted first: the kernel's first call, the first datagrams
+
+
+def helper(work: Path) -> Path:
+    """The client-request helper, compiled once into ``work``."""
+    lib = work / "libfootprint.so"
+    if not lib.exists():
+        source = work / "footprint.c"
+        source.write_text(HELPER_C)
+        compiler = shutil.which("cc") or shutil.which("gcc")
+        if compiler is None:
+            raise SystemExit("footprint: needs a C compiler (apt install gcc)")
+        subprocess.run([compiler, "-O1", "-shared", "-fPIC", "-o", str(lib), str(source)],
+                       check=True)
+    return lib
+
+
+def child(tape_path: Path, service: str, calls: int, evict_mib: float, lib: Path,
+          noop: bool) -> None:
+    """Inside valgrind: replay ``calls`` calls of ``service``, counted, each after the
+    eviction (or the eviction alone: ``noop``)."""
+    sys.path[:0] = [str(ROOT / "tests"), str(ROOT / "tools")]
+    import numpy as np
+    import replay
+
+    tape = pickle.loads(tape_path.read_bytes())
+    sc = replay.scenario(tape["size"], tape["periods"], tape["scenario"])
+    target = replay.services(sc)[service]
+    taped = tape["calls"][service]
+    if len(taped) < WARM + calls:
+        raise SystemExit(f"footprint: the tape has {len(taped)} calls of {service}, fewer than "
+                         f"{WARM} + {calls}")
+    on_datagram, on_timer = target.on_datagram, target.on_timer
+    for kind, args, _ in taped[:WARM]:
+        on_datagram(*args) if kind == "datagram" else on_timer(*args)
+    buffer = np.zeros(int(evict_mib * 2**20) // 8)
+    counted = taped[WARM:WARM + calls]
+    vg = ctypes.CDLL(str(lib))
+    gc.collect()
+    gc.disable()  # a collection would land in one variant's count and not the other's
+    vg.start()
+    for kind, args, _ in counted:
+        buffer[::8] += 1.0  # one store per 64-byte line
+        if not noop:
+            on_datagram(*args) if kind == "datagram" else on_timer(*args)
+    vg.stop()
+
+
+def measure(index: int, code_root: Path | None, tape: Path, service: str, calls: int,
+            evict: float, lib: Path, work: Path, noop: bool = False) -> dict[str, int]:
+    """Callgrind's totals for one replay (``code_root``: whose chaoslink and sitl)."""
+    out = work / f"callgrind-{index}"
+    env = dict(os.environ, PYTHONHASHSEED="0")
+    if code_root is not None:
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(code_root),
+                                                          env.get("PYTHONPATH")]))
+    command = ["setarch", "-R", "valgrind", "--tool=callgrind", "--instr-atstart=no",
+               "--cache-sim=yes", *CACHES, f"--callgrind-out-file={out}",
+               sys.executable, "-P", str(Path(__file__).resolve()), str(tape), "--child",
+               "--service", service, "--calls", str(calls), "--evict", str(evict),
+               "--helper", str(lib), *(["--noop"] if noop else [])]
+    done = subprocess.run(command, env=env, capture_output=True, text=True, cwd=work,
+                          check=False)
+    dumps = sorted(work.glob(out.name + ".*"))
+    if done.returncode != 0 or not dumps:
+        raise SystemExit(f"footprint: valgrind failed ({done.returncode}):\n"
+                         f"{done.stderr[-2000:]}")
+    for line in dumps[-1].read_text().splitlines():
+        if line.startswith("totals:"):
+            return dict(zip(EVENTS, map(int, line.split()[1:])))
+    raise SystemExit(f"footprint: no totals in {dumps[-1]}")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("tape", type=Path)
+    parser.add_argument("--service", default="agent0", choices=("plant", "medium", "agent0"))
+    parser.add_argument("--calls", type=int, default=1000)
+    parser.add_argument("--evict", type=float, default=2.0, metavar="MIB")
+    parser.add_argument("--roots", type=Path, nargs="+", default=[None],
+                        help="checkouts whose code to count, side by side (default: this one)")
+    parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--noop", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--helper", type=Path, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        child(args.tape.resolve(), args.service, args.calls, args.evict, args.helper,
+              args.noop)
+        return 0
+    if shutil.which("valgrind") is None or shutil.which("setarch") is None:
+        raise SystemExit("footprint: needs valgrind and setarch (apt install valgrind)")
+    work = Path(tempfile.mkdtemp(prefix="footprint-"))
+    lib = helper(work)
+    tape = args.tape.resolve()
+    tape_calls = pickle.loads(tape.read_bytes())
+    periods = tape_calls["periods"] * args.calls / len(tape_calls["calls"][args.service])
+    runs = [(None, True)] + [(root.resolve() if root else None, False) for root in args.roots]
+    with concurrent.futures.ThreadPoolExecutor(max_workers=2) as pool:
+        totals = list(pool.map(lambda k: measure(k, runs[k][0], tape, args.service,
+                                                 args.calls, args.evict, lib, work,
+                                                 runs[k][1]), range(len(runs))))
+    base = totals[0]
+    print(f"{args.service}: {args.calls} calls ({periods:.0f} periods) of {args.tape}, each "
+          f"after {args.evict:g} MiB written; counts per period, the writes' own taken out")
+    print(f"{'code':40s} {'instructions':>12s} {'L1 misses':>10s} {'L2 misses':>10s} "
+          f"{'of code':>8s} {'of data':>8s}")
+    for (root, _), total in zip(runs[1:], totals[1:]):
+        d = {k: (total[k] - base[k]) / periods for k in EVENTS}
+        l1 = d["I1mr"] + d["D1mr"] + d["D1mw"]
+        code, data = d["ILmr"], d["DLmr"] + d["DLmw"]
+        name = str(root) if root else f"{ROOT} (this checkout)"
+        print(f"{name[-40:]:40s} {d['Ir']:12.0f} {l1:10.0f} {code + data:10.0f} {code:8.0f} "
+              f"{data:8.0f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
