@@ -331,9 +331,10 @@ class Agent:
             tick = self._tick_of_ms(message.time_boot_ms)
             if not self.lockstep:  # real time flies on the latest: an autopilot's
                 self.telemetry.clear()  # time_boot_ms counts from its own boot
-            site = self.site  # NED metres of the vehicle's frame → workspace (y, z)
-            local = site.from_en(np.array([[message.y, message.x]]))
-            velocity = site.from_en(np.array([[message.vy, message.vx]]))
+            # NED metres of the vehicle's frame → workspace (y, z): position, velocity
+            both = self.site.from_en(np.array([[message.y, message.x],
+                                               [message.vy, message.vx]]))
+            local, velocity = both[:1], both[1:]
             self.last_local = (int(message.time_boot_ms), local[0], velocity[0])
             self.height, self.climb_rate = -float(message.z), -float(message.vz)
             self.last_telemetry_wall = now
@@ -629,7 +630,7 @@ class Agent:
                 float(p[1]), float(p[0]), -float(site.altitude),
                 float(v[1]), float(v[0]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         else:
-            east, north = site.to_en(accel[0]).tolist()
+            (east, north), = site.to_en(accel).tolist()  # its one row
             message = mavlink.MAVLink_set_position_target_local_ned_message(
                 t_ms, self.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, ACCEL_ONLY, 0.0, 0.0, 0.0,
                 0.0, 0.0, 0.0, north, east, self._hold_altitude(), 0.0, 0.0)
@@ -964,8 +965,8 @@ def _bounded(x: np.ndarray, m: np.ndarray, n: np.ndarray) -> bool:
     """One agent's oscillator state finite and within CHAOS_LIMIT, its estimator finite
     (Python floats: a few NumPy reductions of three numbers cost more than the period's
     integration)."""
-    return within_limit(x.ravel().tolist(), CHAOS_LIMIT) and \
-        within_limit(m.tolist() + n.tolist(), math.inf)
+    (row,) = x.tolist()  # an agent's one row
+    return within_limit(row, CHAOS_LIMIT) and within_limit(m.tolist() + n.tolist(), math.inf)
 
 
 def _prune(store: dict, k: int) -> None:

@@ -87,7 +87,9 @@ class Site:
 
 def f32(values: np.ndarray | float) -> np.ndarray:
     """The float32 a message field carries, back as float64."""
-    return np.asarray(values, dtype=np.float64).astype(np.float32).astype(np.float64)
+    if type(values) is not np.ndarray:
+        values = np.asarray(values, dtype=np.float64)
+    return values.astype(np.float32).astype(np.float64)
 
 
 @functools.lru_cache(maxsize=64)
