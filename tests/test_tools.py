@@ -134,7 +134,8 @@ def test_the_parts_benchmark_prints_the_compact_parts_beside_a_send_per_signal()
 def test_footprint_counts_the_same_code_the_same_twice(tmp_path, capsys):
     """tools/footprint.py: the counts of two runs of the same code on the same tape agree
     to well within the 1-3 % that the changes it is for save (its reason to exist: wall
-    time does not), and they are the agent's own (well above the writes' taken out)."""
+    time does not), they are the agent's own (well above the writes' taken out), and the
+    limit's agent, on the same datagrams, does less."""
     tape = tmp_path / "ring.tape"
     _tool("replay").record(tape, 2, 400, None)
     tool = _tool("footprint")
@@ -146,7 +147,9 @@ def test_footprint_counts_the_same_code_the_same_twice(tmp_path, capsys):
     finally:
         sys.argv = sys_argv
     rows = [line.split() for line in capsys.readouterr().out.splitlines()[2:]]
-    assert len(rows) == 2
-    (ir_a, _, l2_a), (ir_b, _, l2_b) = [tuple(map(float, row[1:4])) for row in rows]
+    assert len(rows) == 3 and rows[2][:3] == ["the", "limit's", "agent"]
+    (ir_a, _, l2_a), (ir_b, _, l2_b) = [tuple(map(float, row[1:4])) for row in rows[:2]]
+    ir_limit = float(rows[2][5])
     assert ir_a > 50_000 and l2_a > 500  # an agent's period: ~500 k instructions here
     assert abs(ir_a - ir_b) / ir_a < 0.005 and abs(l2_a - l2_b) / l2_a < 0.02
+    assert 0 < ir_limit < ir_a

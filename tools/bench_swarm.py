@@ -187,6 +187,10 @@ def limit_rate(count: int, periods: int, base_port: int, per_process: int = 1) -
                                "agents": per * sum(cpu[2:])}}
 
 
+# the swarm's layouts: CL_TX carries H, σ and a flag; CL_RX r (no relay in a ring)
+TX_DATA, RX_DATA = [0.5, 32.0, 1.0] + [0.0] * 55, [0.25] + [0.0] * 57
+
+
 def _role(role: str, count: int, periods: int, base_port: int, medium_port: int) -> None:
     from pymavlink.dialects.v20 import common as mavlink
 
@@ -199,8 +203,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
     # ChaosArray: pymavlink's bytes, by the swarm's pack path
     from chaoslink.protocol import ChaosArray
 
-    # the swarm's layouts: CL_TX carries H, σ and a flag; CL_RX r (no relay in a ring)
-    tx_data, rx_data = [0.5, 32.0, 1.0] + [0.0] * 55, [0.25] + [0.0] * 57
+    tx_data, rx_data = TX_DATA, RX_DATA
     if role == "plant":
         socks = [_bound(base_port + 10 * i) for i in range(count)]
         mavs = [endpoint(i + 1) for i in range(count)]

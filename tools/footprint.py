@@ -61,17 +61,50 @@ def helper(work: Path) -> Path:
     return lib
 
 
+class _Discard:
+    """A socket whose sends go nowhere: the limit's agent counted without system calls,
+    as the swarm's agent is (the tape's bus has none)."""
+
+    def sendto(self, data: bytes, address) -> int:
+        return len(data)
+
+
+class _Limit:
+    """The benchmark's limit agent (``bench_swarm._LimitAgent``: decode each datagram,
+    pack the setpoint and the sample when their inputs are in) on the tape's datagrams."""
+
+    def __init__(self, periods: int) -> None:
+        import bench_swarm
+        from pymavlink.dialects.v20 import common as mavlink
+
+        mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        # (its first two sends, at construction, go to the limit's ports, where nothing
+        # listens when no benchmark runs)
+        self.agent = bench_swarm._LimitAgent(0, 26000, 26010, mav, bench_swarm.TX_DATA)
+        self.agent.vehicle.close()
+        self.agent.medium.close()
+        self.agent.vehicle = self.agent.medium = _Discard()
+        self.mav, self.periods = mav, periods
+
+    def on_datagram(self, link, data, peer, now):
+        self.agent.on_message(self.mav.decode(bytearray(data)))
+        self.agent.advance(self.periods)
+
+    def on_timer(self, now):
+        return None
+
+
 def child(tape_path: Path, service: str, calls: int, evict_mib: float, lib: Path,
-          noop: bool) -> None:
+          noop: bool, limit: bool = False) -> None:
     """Inside valgrind: replay ``calls`` calls of ``service``, counted, each after the
-    eviction (or the eviction alone: ``noop``)."""
+    eviction (or the eviction alone: ``noop``; the limit's agent instead: ``limit``)."""
     sys.path[:0] = [str(ROOT / "tests"), str(ROOT / "tools")]
     import numpy as np
     import replay
 
     tape = pickle.loads(tape_path.read_bytes())
     sc = replay.scenario(tape["size"], tape["periods"], tape["scenario"])
-    target = replay.services(sc)[service]
+    target = _Limit(tape["periods"]) if limit else replay.services(sc)[service]
     taped = tape["calls"][service]
     if len(taped) < WARM + calls:
         raise SystemExit(f"footprint: the tape has {len(taped)} calls of {service}, fewer than "
@@ -93,7 +126,7 @@ def child(tape_path: Path, service: str, calls: int, evict_mib: float, lib: Path
 
 
 def measure(index: int, code_root: Path | None, tape: Path, service: str, calls: int,
-            evict: float, lib: Path, work: Path, noop: bool = False) -> dict[str, int]:
+            evict: float, lib: Path, work: Path, mode: str = "") -> dict[str, int]:
     """Callgrind's totals for one replay (``code_root``: whose chaoslink and sitl)."""
     out = work / f"callgrind-{index}"
     env = dict(os.environ, PYTHONHASHSEED="0")
@@ -104,7 +137,7 @@ def measure(index: int, code_root: Path | None, tape: Path, service: str, calls:
                "--cache-sim=yes", *CACHES, f"--callgrind-out-file={out}",
                sys.executable, "-P", str(Path(__file__).resolve()), str(tape), "--child",
                "--service", service, "--calls", str(calls), "--evict", str(evict),
-               "--helper", str(lib), *(["--noop"] if noop else [])]
+               "--helper", str(lib), *([f"--{mode}"] if mode else [])]
     done = subprocess.run(command, env=env, capture_output=True, text=True, cwd=work,
                           check=False)
     dumps = sorted(work.glob(out.name + ".*"))
@@ -127,11 +160,12 @@ def main() -> int:
                         help="checkouts whose code to count, side by side (default: this one)")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--noop", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--limit", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--helper", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         child(args.tape.resolve(), args.service, args.calls, args.evict, args.helper,
-              args.noop)
+              args.noop, args.limit)
         return 0
     if shutil.which("valgrind") is None or shutil.which("setarch") is None:
         raise SystemExit("footprint: needs valgrind and setarch (apt install valgrind)")
@@ -140,7 +174,9 @@ def main() -> int:
     tape = args.tape.resolve()
     tape_calls = pickle.loads(tape.read_bytes())
     periods = tape_calls["periods"] * args.calls / len(tape_calls["calls"][args.service])
-    runs = [(None, True)] + [(root.resolve() if root else None, False) for root in args.roots]
+    runs = [(None, "noop")] + [(root.resolve() if root else None, "") for root in args.roots]
+    if args.service == "agent0":
+        runs.append((None, "limit"))  # the benchmark's baseline, on the same datagrams
     with concurrent.futures.ThreadPoolExecutor(max_workers=2) as pool:
         totals = list(pool.map(lambda k: measure(k, runs[k][0], tape, args.service,
                                                  args.calls, args.evict, lib, work,
@@ -150,11 +186,12 @@ def main() -> int:
           f"after {args.evict:g} MiB written; counts per period, the writes' own taken out")
     print(f"{'code':40s} {'instructions':>12s} {'L1 misses':>10s} {'L2 misses':>10s} "
           f"{'of code':>8s} {'of data':>8s}")
-    for (root, _), total in zip(runs[1:], totals[1:]):
+    for (root, mode), total in zip(runs[1:], totals[1:]):
         d = {k: (total[k] - base[k]) / periods for k in EVENTS}
         l1 = d["I1mr"] + d["D1mr"] + d["D1mw"]
         code, data = d["ILmr"], d["DLmr"] + d["DLmw"]
-        name = str(root) if root else f"{ROOT} (this checkout)"
+        name = "the limit's agent (tools/bench_swarm.py)" if mode == "limit" else \
+            str(root) if root else f"{ROOT} (this checkout)"
         print(f"{name[-40:]:40s} {d['Ir']:12.0f} {l1:10.0f} {code + data:10.0f} {code:8.0f} "
               f"{data:8.0f}")
     return 0
