@@ -219,10 +219,18 @@ class EventDetector:
         self._t.append(t)
         level = median(self._z)
         self._levels.append(level)
-        levels = list(self._levels)
-        settle, large = levels[-n["settle"]:], levels[-n["large"]:]
-        spread = max(settle) - min(settle) if len(settle) == n["settle"] else math.inf
-        low, high = (min(large), max(large)) if len(large) == n["large"] else (-math.inf, math.inf)
+        if n["settle"] == n["large"]:  # the defaults: both windows are the whole deque
+            if len(self._levels) == n["settle"]:
+                low, high = min(self._levels), max(self._levels)
+                spread = high - low
+            else:
+                spread, low, high = math.inf, -math.inf, math.inf
+        else:
+            levels = list(self._levels)
+            settle, large = levels[-n["settle"]:], levels[-n["large"]:]
+            spread = max(settle) - min(settle) if len(settle) == n["settle"] else math.inf
+            low, high = (min(large), max(large)) if len(large) == n["large"] else \
+                (-math.inf, math.inf)
         jump_t, jump_sign = _jump_tail(self._t, self._lr, n["jump"],
                                        self.detector.jump_threshold)
         return self.step(t, level, median(self._dev), spread, low, high, jump_t, jump_sign)

@@ -38,13 +38,15 @@ def test_a_smooth_drift_is_not_an_event():
     assert events == []
 
 
-def test_online_and_offline_detection_agree(five_robots_trace):
+@pytest.mark.parametrize("detector", [Detector(), Detector(settle_window=2.0, large_confirm=4.0)],
+                         ids=["defaults", "settle-and-large-windows-differ"])
+def test_online_and_offline_detection_agree(five_robots_trace, detector):
     trace = five_robots_trace
     t = np.rint(trace.t * 1e9) / 1e9
-    offline = detect_events(t, trace.sigma, trace.rho, Detector())
+    offline = detect_events(t, trace.sigma, trace.rho, detector)
     online = []
     for agent in (0, 3):
-        machine = EventDetector(agent, Detector(), float(t[1] - t[0]))
+        machine = EventDetector(agent, detector, float(t[1] - t[0]))
         for k in range(len(t)):
             online.extend(machine.push(float(t[k]), float(trace.sigma[k, agent]),
                                        float(trace.rho[k, agent])))
