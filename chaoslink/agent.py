@@ -969,10 +969,15 @@ def _bounded(x: np.ndarray, m: np.ndarray, n: np.ndarray) -> bool:
     return within_limit(row, CHAOS_LIMIT) and within_limit(m.tolist() + n.tolist(), math.inf)
 
 
+PRUNE_AT = 8  # inputs a store holds before it is pruned (every few periods, not each)
+
+
 def _prune(store: dict, k: int) -> None:
-    """Forget inputs older than period ``k``, but the latest (what a hold falls back on)."""
-    if not store or min(store) >= k:
-        return  # the usual case, found in C: nothing older
+    """Forget inputs older than period ``k``, but the latest (what a hold falls back on),
+    once the store holds ``PRUNE_AT``: until then the few older ones cost nothing (a
+    period's input is looked up by its period, and a hold takes the latest)."""
+    if len(store) < PRUNE_AT or min(store) >= k:
+        return
     latest = max(store)
     for old in [key for key in store if key < k and key != latest]:
         del store[old]
