@@ -178,15 +178,20 @@ class Endpoint:
         pymavlink's ``decode`` (header, length, CRC, signature checks) on its own: what
         is cut short or corrupt never reaches into the next datagram.
         """
-        if len(datagram) > MAX_DATAGRAM:
+        size = len(datagram)
+        if size > MAX_DATAGRAM:
             self.drops["oversized"] += 1
             return []
-        if not datagram:
+        if not size:
             self.drops["empty"] += 1
             return []
-        if datagram[0] not in (0xFD, 0xFE):
-            self.drops["garbage"] += 1  # bytes before the first start marker
-        frames, rest = split_frames(datagram)
+        if datagram[0] == 0xFD and size >= 3 and \
+                size == 12 + datagram[1] + (13 if datagram[2] & 0x01 else 0):
+            frames, rest = (datagram,), b""  # the usual datagram: one whole MAVLink 2 frame
+        else:
+            if datagram[0] not in (0xFD, 0xFE):
+                self.drops["garbage"] += 1  # bytes before the first start marker
+            frames, rest = split_frames(datagram)
         out = []
         for frame in frames:
             if self.signing is not None:
