@@ -129,6 +129,23 @@ def test_the_parts_benchmark_prints_the_compact_parts_beside_a_send_per_signal()
     assert float(rows[("emulator", "3")][-1]) > 0, out.stdout
 
 
+def test_footprint_says_what_is_wrong_with_its_input(tmp_path, monkeypatch):
+    """tools/footprint.py: no tape, a file that is not one, no checkout, no calls: each a
+    clear error naming it (checked before it looks for valgrind)."""
+    tool = _tool("footprint")
+    not_a_tape = tmp_path / "notes.txt"
+    not_a_tape.write_text("not a tape")
+    tape = tmp_path / "ring.tape"
+    _tool("replay").record(tape, 2, 30, None)
+    for argv, said in [([str(tmp_path / "missing.tape")], "no tape at"),
+                       ([str(not_a_tape)], "is not a tape"),
+                       ([str(tape), "--roots", str(tmp_path)], "is not a checkout"),
+                       ([str(tape), "--calls", "0"], "--calls must be at least 1")]:
+        monkeypatch.setattr(sys, "argv", ["footprint", *argv])
+        with pytest.raises(SystemExit, match=said):
+            tool.main()
+
+
 @pytest.mark.skipif(not all(map(shutil.which, ("valgrind", "setarch", "cc"))),
                     reason="tools/footprint.py needs valgrind and a C compiler")
 def test_footprint_counts_the_same_code_the_same_twice(tmp_path, capsys):

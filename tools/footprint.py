@@ -20,6 +20,11 @@ of the same code agree to about 0.3 %. ``--roots`` runs each checkout's code (it
 ``chaoslink`` and ``sitl`` first on the path) on the same tape, side by side, in one
 run. Needs ``valgrind`` and a C compiler (Debian: ``apt install valgrind gcc``); one run
 of 1000 calls takes about a minute, two run at once.
+
+It is made for an agent, which over UDP wakes once or twice a period for one datagram
+each. The plant and the emulator read a wake-up's datagrams in a row, one call each on
+the tape: their instructions are counted right, their misses overstated (the writes come
+before every call, not every wake-up).
 """
 
 from __future__ import annotations
@@ -167,13 +172,31 @@ def main() -> int:
         child(args.tape.resolve(), args.service, args.calls, args.evict, args.helper,
               args.noop, args.limit)
         return 0
+    tape = args.tape.resolve()
+    if not tape.is_file():
+        raise SystemExit(f"footprint: no tape at {args.tape} (make one with "
+                         "tools/replay.py record)")
+    if args.calls < 1:
+        raise SystemExit(f"footprint: --calls must be at least 1, got {args.calls}")
+    for root in args.roots:
+        if root is not None and not (root / "chaoslink").is_dir():
+            raise SystemExit(f"footprint: {root} is not a checkout (no chaoslink/ in it)")
+    try:
+        tape_calls = pickle.loads(tape.read_bytes())
+        periods = tape_calls["periods"] * args.calls / len(tape_calls["calls"][args.service])
+    except (pickle.UnpicklingError, EOFError, KeyError, TypeError, ZeroDivisionError):
+        raise SystemExit(f"footprint: {args.tape} is not a tape of tools/replay.py "
+                         "record") from None
     if shutil.which("valgrind") is None or shutil.which("setarch") is None:
         raise SystemExit("footprint: needs valgrind and setarch (apt install valgrind)")
     work = Path(tempfile.mkdtemp(prefix="footprint-"))
-    lib = helper(work)
-    tape = args.tape.resolve()
-    tape_calls = pickle.loads(tape.read_bytes())
-    periods = tape_calls["periods"] * args.calls / len(tape_calls["calls"][args.service])
+    try:
+        return _report(args, tape, periods, helper(work), work)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _report(args, tape: Path, periods: float, lib: Path, work: Path) -> int:
     runs = [(None, "noop")] + [(root.resolve() if root else None, "") for root in args.roots]
     if args.service == "agent0":
         runs.append((None, "limit"))  # the benchmark's baseline, on the same datagrams
