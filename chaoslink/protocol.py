@@ -185,8 +185,7 @@ class Endpoint:
         if not size:
             self.drops["empty"] += 1
             return []
-        if datagram[0] == 0xFD and size >= 3 and \
-                size == 12 + datagram[1] + (13 if datagram[2] & 0x01 else 0):
+        if _whole_frame(datagram):
             frames, rest = (datagram,), b""  # the usual datagram: one whole MAVLink 2 frame
         else:
             if datagram[0] not in (0xFD, 0xFE):
@@ -335,13 +334,18 @@ def within_limit(values, limit: float) -> bool:
     return True
 
 
+def _whole_frame(buffer: bytes) -> bool:
+    """``buffer`` is exactly one MAVLink 2 frame, by its length field (and signature flag)."""
+    return buffer[:1] == b"\xfd" and len(buffer) >= 3 and \
+        len(buffer) == 12 + buffer[1] + (13 if buffer[2] & 0x01 else 0)
+
+
 def split_frames(buffer: bytes) -> tuple[list[bytes], bytes]:
     """Cut a byte stream (TCP, serial) into whole MAVLink frames; returns (frames, rest).
 
     Bytes before a start marker are skipped; an incomplete frame stays in ``rest``.
     """
-    if buffer[:1] == b"\xfd" and len(buffer) >= 3 and \
-            len(buffer) == 12 + buffer[1] + (13 if buffer[2] & 0x01 else 0):
+    if _whole_frame(buffer):
         return [buffer], b""  # the usual datagram: exactly one MAVLink 2 frame
     frames, i = [], 0
     while True:

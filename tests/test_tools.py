@@ -148,7 +148,7 @@ def test_footprint_says_what_is_wrong_with_its_input(tmp_path, monkeypatch):
 
 @pytest.mark.skipif(not all(map(shutil.which, ("valgrind", "setarch", "cc"))),
                     reason="tools/footprint.py needs valgrind and a C compiler")
-def test_footprint_counts_the_same_code_the_same_twice(tmp_path, capsys):
+def test_footprint_counts_the_same_code_the_same_twice(tmp_path, capsys, monkeypatch):
     """tools/footprint.py: the counts of two runs of the same code on the same tape agree
     to well within the 1-3 % that the changes it is for save (its reason to exist: wall
     time does not), they are the agent's own (well above the writes' taken out), and the
@@ -157,12 +157,9 @@ def test_footprint_counts_the_same_code_the_same_twice(tmp_path, capsys):
     _tool("replay").record(tape, 2, 400, None)
     tool = _tool("footprint")
     root = str(TOOLS.parent)
-    sys_argv = sys.argv
-    sys.argv = ["footprint", str(tape), "--calls", "100", "--roots", root, root]
-    try:
-        assert tool.main() == 0
-    finally:
-        sys.argv = sys_argv
+    monkeypatch.setattr(sys, "argv",
+                        ["footprint", str(tape), "--calls", "100", "--roots", root, root])
+    assert tool.main() == 0
     rows = [line.split() for line in capsys.readouterr().out.splitlines()[2:]]
     assert len(rows) == 3 and rows[2][:3] == ["the", "limit's", "agent"]
     (ir_a, _, l2_a), (ir_b, _, l2_b) = [tuple(map(float, row[1:4])) for row in rows[:2]]
