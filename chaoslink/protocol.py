@@ -326,7 +326,15 @@ def plausible(*values: float, limit: float) -> bool:
 
 def within_limit(values, limit: float) -> bool:
     """Every value finite and within ``limit`` (a sequence: no unpacking)."""
-    # a plain loop: half the cost of all() over a generator, on every message
+    # First the sum of the magnitudes, in C (a tenth of a loop's cost, on every message):
+    # it bounds each one, and is NaN if one is NaN, inf if one is inf. Only a sum beyond
+    # the limit (or inf: the limit may be inf, and many large values may overflow) needs
+    # the values one by one
+    total = sum(map(abs, values))
+    if total <= limit and total != math.inf:
+        return True
+    if math.isnan(total):
+        return False
     isfinite = math.isfinite
     for v in values:
         if not (isfinite(v) and abs(v) <= limit):

@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
@@ -87,6 +88,32 @@ def test_non_finite_payloads_are_recognised():
     (good,) = pr.Endpoint(2).receive(a.encode(pr.chaos_tx(0, 0.0, 1.0, 1.0)))
     (bad,) = pr.Endpoint(2).receive(a.encode(pr.chaos_tx(0, 0.0, math.nan, 1.0)))
     assert pr.finite_values(good, 2) and not pr.finite_values(bad, 2)
+
+
+def _each_within(values, limit):
+    return all(math.isfinite(v) and abs(v) <= limit for v in values)
+
+
+@pytest.mark.parametrize("values, limit, expected", [
+    ([1.0, -2.0], 1e6, True), ([], 1e6, True), ([-0.0], 0.0, True),
+    ([1.0, math.nan], 1e6, False), ([math.inf, 1.0], 1e6, False),
+    ([math.inf], math.inf, False), ([-math.inf, 1.0], math.inf, False),
+    ([math.nan], math.inf, False),
+    ([6e5, 6e5], 1e6, True),  # the magnitudes' sum is beyond the limit, no value is
+    ([6e5, 1.1e6], 1e6, False),
+    ([1e308, 1e308], math.inf, True),  # their sum overflows to inf; both are finite
+    ([1e308, 1e308, math.nan], math.inf, False),
+])
+def test_within_limit_takes_every_value_one_by_one(values, limit, expected):
+    assert pr.within_limit(values, limit) is expected == _each_within(values, limit)
+
+
+@settings(max_examples=500, deadline=None)
+@given(values=st.lists(st.floats() | st.integers(-10**6, 10**6), max_size=60),
+       limit=st.sampled_from([0.0, 1.0, 1e4, 1e6, 1e38, math.inf]))
+def test_within_limit_is_its_definition(values, limit):
+    """The fast path (the magnitudes' sum) answers as the value-by-value test does."""
+    assert pr.within_limit(values, limit) == _each_within(values, limit)
 
 
 _floats = st.floats(width=32, allow_nan=False) | st.just(0.0)
