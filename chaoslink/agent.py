@@ -84,7 +84,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from . import exchange as ex
 from . import kernel as K
 from .errors import SimulationError
-from .estimator import sigma as sigma_of
+from .estimator import sigma_one
 from .motion import ray_directions, repulsion
 from .protocol import (
     CHAOS_LIMIT,
@@ -698,8 +698,8 @@ class Agent:
         if now is not None and not self.lockstep and tick > 0:  # 0: before the clock starts
             self.sent_at[tick] = now
             self.sent_at.pop(tick - 64, None)  # never answered: no longer waited for
-        h, sigma = ex.transmit(self.x, self.m, self.n, self.sc)
-        self.last_tx = chaos_tx(self.i, tick * self.period, h[0], sigma[0])
+        h, sigma = ex.transmit_one(self.x, self.m, self.n, self.sc)
+        self.last_tx = chaos_tx(self.i, tick * self.period, h, sigma)
         return ("medium", self.medium_link.encode(self.last_tx), None)
 
     # ------------------------------------------------------------------ one period
@@ -805,8 +805,8 @@ class Agent:
         is what :meth:`_chaos` would compute at t_k from the same r_k."""
         x, m, n = self.x.copy(), self.m.copy(), self.n.copy()
         K.chaos_steps(self.prm, x, m, n, np.array([r]), self.k_ex)
-        h, sigma = ex.transmit(x, m, n, self.sc)
-        message = chaos_tx(self.i, (k + 1) * self.period, h[0], sigma[0])
+        h, sigma = ex.transmit_one(x, m, n, self.sc)
+        message = chaos_tx(self.i, (k + 1) * self.period, h, sigma)
         self.ahead = (k, r, (x, m, n), message, self.medium_link.encode(message))
 
     def _sample_ahead(self, k: int, ahead: tuple, now: float):
@@ -925,9 +925,9 @@ class Agent:
         """The state at t (the agent's own unless given) and r_k, to the samples, the
         event detector and the part."""
         x = self.x if x is None else x
-        sigma = float(sigma_of(self.m if m is None else m, self.n if n is None else n,
-                               self.sc.estimator)[0])
-        h = float(x[0, 0])
+        sigma = sigma_one((self.m if m is None else m).item(0),
+                          (self.n if n is None else n).item(0), self.sc.estimator)
+        h = x.item(0)
         rho = 0.0 if r[0] == 0.0 else h / float(r[0])
         s = self.samples
         events = self.detector.push(round(t * 1e9) / 1e9, sigma, rho)  # (np.rint's value)

@@ -75,6 +75,18 @@ def sigma(m: np.ndarray, n: np.ndarray, est: Estimator) -> np.ndarray:
     return np.maximum(s, 0.0) if est.clamp else s
 
 
+def sigma_one(m: float, n: float, est: Estimator) -> float:
+    """``sigma`` of one agent's (m, n), as Python floats: the same value bit for bit
+    (an agent's period works on its one row, where NumPy's cost is in the call)."""
+    if n == 0.0:  # NumPy's inf or NaN, not Python's ZeroDivisionError
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return float(sigma(np.array([m]), np.array([n]), est)[0])
+    s = m / n
+    if est.clamp and s <= 0.0:  # maximum's: -0.0 gives 0.0, NaN stays NaN
+        return 0.0
+    return s
+
+
 def isolated(r: np.ndarray) -> np.ndarray:
     """Agents that receive nothing at all (every link blocked or out of range)."""
     return r == 0.0

@@ -23,6 +23,7 @@ integrations over one period are RK4 steps of the decoupled subsystems, compiled
 
 from __future__ import annotations
 
+import struct
 from typing import NamedTuple
 
 import numpy as np
@@ -118,6 +119,22 @@ def transmit(x: np.ndarray, m: np.ndarray, n: np.ndarray, scenario) -> tuple[np.
                                                                             np.ndarray]:
     """(H(x_i), σ_i) as they go on the air."""
     return f32(output(x)), f32(est_mod.sigma(m, n, scenario.estimator))
+
+
+_ON_AIR = struct.Struct("<2f")  # (H, σ) as the float32 fields that carry them
+
+
+def transmit_one(x: np.ndarray, m: np.ndarray, n: np.ndarray, scenario) -> tuple[float, float]:
+    """``transmit`` of a swarm of one (an agent's own state: shapes (1, dim), (1,), (1,)),
+    as two Python floats with the same bits: on one element NumPy's calls cost more
+    than the arithmetic, in every period of every agent."""
+    h = x.item(0)  # H(x) = x1 (oscillators.output)
+    sigma = est_mod.sigma_one(m.item(0), n.item(0), scenario.estimator)
+    try:
+        return _ON_AIR.unpack(_ON_AIR.pack(h, sigma))
+    except OverflowError:  # beyond float32's range: inf, as NumPy's cast (f32) has it
+        h32, sigma32 = f32(np.array([h, sigma])).tolist()
+        return h32, sigma32
 
 
 def command(scenario, t: float, t_next: float, telem: Telemetry, push: np.ndarray,

@@ -16,6 +16,39 @@ def test_sigma_is_m_over_n_clamped_at_zero():
     np.testing.assert_array_equal(est.sigma(m, n, Estimator(clamp=False)), [0.5, -0.5])
 
 
+def _bits(values) -> bytes:
+    return np.asarray(values, dtype=np.float64).tobytes()
+
+
+_any_float = st.floats(allow_nan=True, allow_infinity=True) | st.sampled_from(
+    [0.0, -0.0, 5e-324, -5e-324, 3.4028235e38, 3.5e38, -1e39, 1e-46])
+
+
+@settings(max_examples=400, deadline=None)
+@given(m=_any_float, n=_any_float, clamp=st.booleans())
+def test_sigma_of_one_agent_has_the_bits_of_the_array_one(m, n, clamp):
+    """An agent's σ in Python floats: the value NumPy gives, bit for bit (the sign of a
+    zero, NaN, inf, n = 0 included)."""
+    e = Estimator(clamp=clamp)
+    with np.errstate(all="ignore"):
+        expected = est.sigma(np.array([m]), np.array([n]), e)
+    assert _bits(est.sigma_one(m, n, e)) == _bits(expected)
+
+
+@settings(max_examples=400, deadline=None)
+@given(x=st.lists(_any_float, min_size=3, max_size=3), m=_any_float, n=_any_float)
+def test_transmit_of_one_agent_has_the_bits_of_the_array_one(x, m, n):
+    """What an agent puts on the air: ``transmit``'s float32 values, bit for bit, past
+    float32's range (inf) too."""
+    from chaoslink import exchange as ex
+
+    sc = load("static-five")
+    state = np.array([x]), np.array([m]), np.array([n])
+    with np.errstate(all="ignore"):
+        h, sigma = ex.transmit(*state, sc)
+        assert _bits(ex.transmit_one(*state, sc)) == _bits([h[0], sigma[0]])
+
+
 def test_static_network_identifies_sigma(five_static):
     sc, trace = five_static
     # the nodes sit on a regular pentagon: sum_j A_ij = 1/32 for everyone
