@@ -219,21 +219,21 @@ class EventDetector:
         self._t.append(t)
         level = median(self._z)
         self._levels.append(level)
-        if n["settle"] == n["large"]:  # the defaults: both windows are the whole deque
-            if len(self._levels) == n["settle"]:
-                low, high = min(self._levels), max(self._levels)
-                spread = high - low
-            else:
-                spread, low, high = math.inf, -math.inf, math.inf
-        else:
-            levels = list(self._levels)
-            settle, large = levels[-n["settle"]:], levels[-n["large"]:]
-            spread = max(settle) - min(settle) if len(settle) == n["settle"] else math.inf
-            low, high = (min(large), max(large)) if len(large) == n["large"] else \
-                (-math.inf, math.inf)
+        settle = self._extent(n["settle"])
+        large = settle if n["large"] == n["settle"] else self._extent(n["large"])
+        spread = settle[1] - settle[0] if settle is not None else math.inf
+        low, high = large if large is not None else (-math.inf, math.inf)
         jump_t, jump_sign = _jump_tail(self._t, self._lr, n["jump"],
                                        self.detector.jump_threshold)
         return self.step(t, level, median(self._dev), spread, low, high, jump_t, jump_sign)
+
+    def _extent(self, size: int) -> tuple[float, float] | None:
+        """(min, max) of the newest ``size`` levels; None until there are that many."""
+        levels = self._levels
+        if len(levels) < size:
+            return None
+        window = levels if len(levels) == size else list(levels)[-size:]
+        return min(window), max(window)
 
     # ------------------------------------------------------------------ the machine
 

@@ -203,7 +203,6 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
     # ChaosArray: pymavlink's bytes, by the swarm's pack path
     from chaoslink.protocol import ChaosArray
 
-    tx_data, rx_data = TX_DATA, RX_DATA
     if role == "plant":
         socks = [_bound(base_port + 10 * i) for i in range(count)]
         mavs = [endpoint(i + 1) for i in range(count)]
@@ -266,7 +265,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                             fixes[(key.data, round(m.time_boot_ms / 50))] = m.lat
             for i in range(count):
                 agents_sock.sendto(ChaosArray(
-                    k * 50_000, b"CL_RX", i, rx_data).pack(mav), addr[i])
+                    k * 50_000, b"CL_RX", i, RX_DATA).pack(mav), addr[i])
         print("cpu", time.process_time() - cpu, flush=True)
     elif "+" not in role:  # agentI: one agent, one process (the benchmark's limit)
         i = int(role[5:])
@@ -279,7 +278,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
         vehicle_addr, medium_addr = (HOST, base_port + 10 * i), (HOST, medium_port)
         vehicle.sendto(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3).pack(mav),
                        vehicle_addr)
-        medium.sendto(ChaosArray(0, b"CL_TX", i, tx_data).pack(mav), medium_addr)
+        medium.sendto(ChaosArray(0, b"CL_TX", i, TX_DATA).pack(mav), medium_addr)
         sel = selectors.DefaultSelector()
         sel.register(vehicle, selectors.EVENT_READ)
         sel.register(medium, selectors.EVENT_READ)
@@ -303,7 +302,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                 motion += 1
             while chaos < periods and chaos in signal:
                 medium.sendto(ChaosArray(
-                    (chaos + 1) * 50_000, b"CL_TX", i, tx_data).pack(mav), medium_addr)
+                    (chaos + 1) * 50_000, b"CL_TX", i, TX_DATA).pack(mav), medium_addr)
                 chaos += 1
         print("cpu", time.process_time() - cpu, flush=True)
     else:  # agentI+K: agents I .. I+K-1, each its own identity and sockets, one loop
@@ -311,7 +310,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
         # benchmark's baseline: this one's bookkeeping cost one agent 5-6 %: a grouped limit
         # that is if anything low)
         first, _, many = role[5:].partition("+")
-        agents = [_LimitAgent(i, base_port, medium_port, endpoint(i + 1), tx_data)
+        agents = [_LimitAgent(i, base_port, medium_port, endpoint(i + 1), TX_DATA)
                   for i in range(int(first), int(first) + int(many))]
         sel = selectors.DefaultSelector()
         for agent in agents:
