@@ -126,6 +126,49 @@ def test_a_part_goes_on_in_a_new_file_every_rotate_batches_and_loses_no_row(tmp_
     np.testing.assert_allclose(sigma, 1.0 + times)
 
 
+KILLED_PART = """
+import os, signal, sys, time
+import numpy as np
+from chaoslink.recording import AgentPart
+part = AgentPart(sys.argv[1], "rid-k", 1, batch=1000, max_age=0.2)
+for k in range(30):  # aged past max_age: idle() sends them, without waiting for the write
+    part.add(0.1 * k, np.zeros(3), 1.0, 0.0)
+part.idle()
+assert part.rows, "sent before max_age"
+time.sleep(0.25)
+part.idle()
+deadline = time.monotonic() + 10
+while os.path.getsize(sys.argv[1]) < 1000 and time.monotonic() < deadline:
+    time.sleep(0.01)  # Rerun's writer thread
+for k in range(30, 50):  # younger than max_age when the process is killed: lost
+    part.add(0.1 * k, np.zeros(3), 1.0, 0.0)
+    part.idle()
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_a_killed_process_keeps_every_row_older_than_its_part_s_max_age(tmp_path):
+    """What a process killed outright loses is bounded by time (chaoslink.recording.Part):
+    rows older than max_age were sent by idle() and are on disk; the younger ones, which
+    idle() kept back, are gone. The file, with no footer, reads back as the swarm's
+    merge reads it."""
+    import subprocess
+    import sys
+
+    from rerun.chunk import RrdReader
+
+    from chaoslink.recording import _columns, _series
+
+    path = tmp_path / "agent-1.rrd"
+    done = subprocess.run([sys.executable, "-c", KILLED_PART, str(path)], timeout=60,
+                          check=False, capture_output=True, text=True)
+    assert done.returncode == -9, done.stderr
+    with pytest.warns(Warning, match="no footer"):
+        reader = RrdReader(str(path))
+    times, _ = _series(_columns(reader.stream().to_chunks()), "/vehicles/1/sigma", tmp_path)
+    np.testing.assert_allclose(times / 1e9, 0.1 * np.arange(30))
+
+
 def test_a_swarm_part_is_one_wide_entity_a_batch_read_back_as_the_layout(tmp_path):
     """The parts are compact (one send per batch: chaoslink.recording.Part), and what they
     hold reads back as the layout's entities, every value where it was: an agent's x, σ

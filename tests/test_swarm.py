@@ -242,9 +242,10 @@ def _name_of(pid: int) -> str:
     return " ".join(argv_of(Path(f"/proc/{pid}/cmdline").read_bytes())) + " "
 
 
-def _kept(out: Path, stderr: str) -> dict[int, int]:
+def _kept(out: Path, stderr: str) -> dict[int, np.ndarray]:
     """A run that was stopped: every tlog reads to its end with stock pymavlink, and the
-    parts are merged into one readable recording. Returns σ samples kept per agent."""
+    parts are merged into one readable recording. Returns the times (s of the swarm's
+    clock) of the σ samples kept per agent."""
     assert f"what was recorded until then: {out / 'static-five.rrd'}" in stderr
     for i in range(5):
         log = mavutil.mavlink_connection(str(out / f"vehicle-{i}.tlog"))
@@ -254,7 +255,22 @@ def _kept(out: Path, stderr: str) -> dict[int, int]:
         log.close()
         assert frames > 100
     columns = _columns(RrdReader(str(out / "static-five.rrd")).stream().to_chunks())
-    return {i: len(_series(columns, f"/vehicles/{i}/sigma", out)[0]) for i in range(5)}
+    return {i: _series(columns, f"/vehicles/{i}/sigma", out)[0] * 1e-9 for i in range(5)}
+
+
+def _wall_seconds_lost(tlog: Path, kept_until: float) -> float:
+    """Wall-clock seconds between the moment an agent's clock passed ``kept_until`` and
+    its last record in its vehicle link's tlog: the agent writes the tlog out on every
+    wake-up, so that record is the moment it was killed (within one period)."""
+    log = mavutil.mavlink_connection(str(tlog))
+    passed = last = None
+    while (message := log.recv_match()) is not None:
+        last = message._timestamp
+        if passed is None and getattr(message, "time_boot_ms", -1) >= kept_until * 1000:
+            passed = message._timestamp
+    log.close()
+    assert passed is not None and last is not None
+    return last - passed
 
 
 @pytest.mark.parametrize("per_process, processes, name, start", [
@@ -262,8 +278,10 @@ def _kept(out: Path, stderr: str) -> dict[int, int]:
 def test_a_dead_child_stops_the_swarm_and_is_named(tmp_path, per_process, processes, name,
                                                    start):
     """SIGKILL to an agent: the others are stopped, the launcher names it, and what was
-    recorded is kept: the killed agent's last half second at most is lost. Children forked
-    from the launcher (the default) or started as fresh interpreters."""
+    recorded is kept: the killed agent loses the rows its part had not yet sent (younger
+    than its max_age, half a second) and what Rerun's writer thread had not yet written.
+    Timed in wall-clock seconds: how many rows that is depends on the machine's speed.
+    Children forked from the launcher (the default) or started as fresh interpreters."""
     process, kids = _start(tmp_path, "--agents-per-process", str(per_process),
                            "--start-method", start, processes=processes)
     victim = next(k for k in kids if "--id 2 " in _name_of(k))
@@ -272,9 +290,10 @@ def test_a_dead_child_stops_the_swarm_and_is_named(tmp_path, per_process, proces
     assert process.returncode == 1
     assert f"{name} (pid {victim}) exited with code -9" in stderr
     assert not any(_alive(k) for k in kids)
-    rows = _kept(tmp_path, stderr)
-    assert rows[2] > 50  # record every 0.1: 75 rows per second of this lockstep run
-    assert rows[2] >= max(rows.values()) - 120  # within ~1.5 s of those stopped cleanly
+    kept = _kept(tmp_path, stderr)
+    assert len(kept[2]) > 50 and kept[2][-1] <= kept[0][-1]  # a record every 0.1
+    # 0.02-0.42 s measured (idle and with two CPU hogs); room for a loaded CI host
+    assert _wall_seconds_lost(tmp_path / "vehicle-2.tlog", kept[2][-1]) < 1.0
 
 
 def test_agents_sharing_a_process_fly_the_same_run(tmp_path):
@@ -344,8 +363,8 @@ def test_sigterm_and_ctrl_c_stop_every_child(tmp_path, signum):
     assert process.returncode == 128 + signum
     assert f"stopped by {signal.Signals(signum).name}" in stderr
     assert not any(_alive(k) for k in kids)
-    rows = _kept(tmp_path, stderr)
-    assert min(rows.values()) > 50 and max(rows.values()) - min(rows.values()) <= 2
+    rows = [len(times) for times in _kept(tmp_path, stderr).values()]
+    assert min(rows) > 50 and max(rows) - min(rows) <= 2
 
 
 def test_realtime_swarm_follows_the_wall_clock_and_reports_its_deadlines(tmp_path):
