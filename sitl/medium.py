@@ -57,6 +57,7 @@ from chaoslink.wire import from_global
 log = logging.getLogger("sitl.medium")
 MEDIUM_SYSID = 250
 RETRY = 0.2  # s before a missing vehicle position is requested again
+STALL_REPORT = 5.0  # s a lockstep period waits before the log says what for
 UNWANTED = tuple((m, -1.0) for m in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                                      mavlink.MAVLINK_MSG_ID_ATTITUDE,
                                      mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE))
@@ -135,6 +136,9 @@ class Medium:
         self.h: dict[tuple[int, int], tuple[float, float]] = {}
         self.positions: dict[tuple[int, int], np.ndarray] = {}
         self.latest_position: dict[int, np.ndarray] = {}
+        # what each vehicle has acknowledged (_hello): 0 nothing, 1 the positions' stream,
+        # 2 that too and the unwanted streams off
+        self.subscribed = [0] * self.count
         self.held_r = np.zeros(self.count)
         self.held_h = np.zeros(self.count)
         self.stats = [LinkStats() for _ in range(self.count)]
@@ -143,6 +147,7 @@ class Medium:
         self.joined_at: int | None = None  # real time: the period a restarted medium joined
         self.next_hello = 0.0
         self.waiting_since: float | None = None
+        self.stalled = (-1, 0.0, False)  # lockstep: period waiting, since, reported
         self.finished = False
         self.finished_at: float | None = None
         self.now = 0.0  # the service clock, as last passed in
@@ -209,6 +214,7 @@ class Medium:
             if self.waiting_since is not None and now - self.waiting_since > RETRY:
                 self.waiting_since = now
                 out.extend(self._request_missing())
+                self._report_wait(now)
         else:
             out.extend(self._realtime(now))
         return out
@@ -289,9 +295,10 @@ class Medium:
         return self.replies.setdefault(agent, {})
 
     def _from_vehicle(self, index: int, message) -> None:
+        kind = message.get_type()
         if message.get_srcSystem() != index + 1:  # another vehicle on a shared link
             endpoint = self.vehicle_endpoints[index]
-            if message.get_type() == "HEARTBEAT" and message.get_srcComponent() == 1 and \
+            if kind == "HEARTBEAT" and message.get_srcComponent() == 1 and \
                     message.get_srcSystem() not in self.strangers[index]:
                 self.strangers[index].add(message.get_srcSystem())
                 log.warning("vehicle link %d: an autopilot with system id %d (expected %d; "
@@ -299,7 +306,15 @@ class Medium:
                             message.get_srcSystem(), index + 1)
             endpoint.drops["other_sysid"] += 1
             return
-        if message.get_type() != "GLOBAL_POSITION_INT":
+        if kind == "COMMAND_ACK":
+            if message.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and \
+                    message.result == mavlink.MAV_RESULT_ACCEPTED and \
+                    message.target_system in (0, MEDIUM_SYSID):
+                self.subscribed[index] = min(2, self.subscribed[index] + 1)
+                if self.subscribed[index] == 1:
+                    self.next_hello = self.now  # the next request goes now, not in a second
+            return
+        if kind != "GLOBAL_POSITION_INT":
             return
         fix = (message.lat, message.lon, message.alt)
         if not (-900_000_000 <= message.lat <= 900_000_000
@@ -469,21 +484,39 @@ class Medium:
     # ------------------------------------------------------------------ vehicle links
 
     def _hello(self):
-        """Be a ground station to each vehicle: heartbeat and ask for positions."""
+        """Be a ground station to each vehicle: heartbeat, and ask for positions every
+        period, then for nothing else, each until the vehicle acknowledges it.
+
+        Not until a position comes: one may come without the request (a default stream,
+        or the answer to a request for a missing one) when the request was lost, or sent
+        before the vehicle was listening; the stream would then never be set."""
         out = []
         for i, endpoint in enumerate(self.vehicle_endpoints):
             beat = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS,
                                                      mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
             out.append((f"vehicle-{i}", endpoint.encode(beat), None))
-            if i not in self.latest_position:
-                # ask for positions every period, and for nothing else
-                for msg_id, interval in ((mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                                          self.period * 1e6), *UNWANTED):
-                    ask = mavlink.MAVLink_command_long_message(
-                        i + 1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, interval,
-                        0, 0, 0, 0, 0)
-                    out.append((f"vehicle-{i}", endpoint.encode(ask), None))
+            asks = (((mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, self.period * 1e6),),
+                    UNWANTED, ())[self.subscribed[i]]
+            for msg_id, interval in asks:
+                ask = mavlink.MAVLink_command_long_message(
+                    i + 1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, interval,
+                    0, 0, 0, 0, 0)
+                out.append((f"vehicle-{i}", endpoint.encode(ask), None))
         return out
+
+    def _report_wait(self, now: float) -> None:
+        """Lockstep: a period that waits long says what for, once (the launcher's stall
+        timeout names only the period)."""
+        tick, since, reported = self.stalled
+        if tick != self.tick:
+            self.stalled = (self.tick, now, False)
+        elif not reported and now - since > STALL_REPORT:
+            self.stalled = (tick, since, True)
+            agents = [i for i in range(self.count) if (i, tick) not in self.h]
+            fixes = [i for i in range(self.count) if (i, tick) not in self.positions]
+            log.warning("period %d has waited %.0f s: samples missing from agents %s, "
+                        "positions from vehicles %s", tick, now - since, agents or "none",
+                        fixes or "none")
 
     def _request_missing(self):
         out = []

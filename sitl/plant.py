@@ -87,6 +87,9 @@ from chaoslink.wire import SECTORS, ranges_to_cm, scan_offset, sector_of_ray, to
 log = logging.getLogger("sitl.plant")
 TAU_V = 0.5  # s, the velocity loop of velocity setpoints and of braking to a hold
 HISTORY = 32  # lockstep: streamed messages kept per vehicle, for requests of a past one
+# lockstep: kept every period, streamed to anyone or not: the emulator's input, which it
+# asks for period by period, and it may have subscribed only after the clock started
+ALWAYS_KEPT = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 LOCKSTEP_AHEAD = 2  # lockstep: periods ahead of the clock a setpoint may be stamped for
 IDLE_STREAM = 0.25  # s of wall time between position reports before the clock starts
 WALL_STREAMS = {mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
@@ -229,6 +232,7 @@ class Plant:
         self.wall_due = -math.inf  # the next wall-clock stream message (_wall_streams)
         self.arming_refused = 0
         self.notices: list[tuple[Vehicle, str]] = []  # STATUSTEXT owed to a command's sender
+        self.unanswered = 0  # past messages asked for that were not kept
         if on_ground and frame != "copter":
             raise ValueError(f"on_ground: only a copter takes off (frame {frame!r} is on the "
                              "ground already)")
@@ -307,6 +311,12 @@ class Plant:
                     past = vehicle.history.get((msg_id, t_ms))
                     if past is not None:
                         out.append(self._send(vehicle, past, peer))
+                    elif self.started and t_ms <= round(self.sim * 1e3):  # (else: early)
+                        self.unanswered += 1
+                        log.warning("vehicle %d: message %d of t = %d ms asked for, but "
+                                    "not kept (sent to nobody then, or too long ago)",
+                                    vehicle.index + 1, msg_id, t_ms) \
+                            if self.unanswered <= 3 else None
                 streams.once.clear()
                 streams.past.clear()
         return out
@@ -664,11 +674,12 @@ class Plant:
                     if interval is not None and due_by >= streams.next_due.get(msg_id, 0.0):
                         streams.next_due[msg_id] = sim + interval
                         due_to.append(peer)
-                if due_to:
+                if due_to or (msg_id == ALWAYS_KEPT and t_ms is not None):
                     message = self._message(vehicle, msg_id)
-                    data = vehicle.endpoint.encode(message)
-                    for peer in due_to:
-                        out.append((link, data, peer))
+                    if due_to:
+                        data = vehicle.endpoint.encode(message)
+                        for peer in due_to:
+                            out.append((link, data, peer))
                     if t_ms is not None:
                         history = vehicle.history
                         history[(msg_id, t_ms)] = message

@@ -104,6 +104,61 @@ def test_lost_datagrams_are_asked_for_again_and_change_nothing(name):
     assert np.array_equal(x, trace.x) and np.array_equal(sigma, trace.sigma)
 
 
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_an_emulator_that_comes_up_after_the_clock_started_gets_every_position_streamed(
+        personality):
+    """The emulator's process can start after the plant's clock has run its first periods
+    (in lockstep the vehicles' motion runs ahead of the chaos), and its first requests
+    then reach nobody. CI once stalled for good at period 1 that way: a position had come
+    to it unasked (the answer to a request for a missing one), so it no longer asked for
+    the stream, and the periods it had missed were kept nowhere. Now the plant keeps every
+    period's GLOBAL_POSITION_INT, the emulator asks for the stream until the vehicle
+    acknowledges it, and the run is the in-process one with the positions streamed, not
+    asked for one period at a time (101 requests a vehicle before, with ArduPilot, which
+    streams nothing unasked)."""
+    scenario = load_scenario("static-five", {"duration": 5.0, "coupling": "sampled",
+                                             "exchange_period": 0.05, "record_interval": 0.5})
+    bus = Bus()
+    parser = ardupilotmega.MAVLink(None)
+    asked = collections.Counter()
+
+    def late(src, dst, data):
+        if "medium" in (src[0], dst[0]) and bus.services["plant"].tick < 2:
+            return False  # not up yet: the plant is two periods on (as far as it can go)
+        if src[0] == "medium" and dst[0] == "plant":
+            for message in parser.parse_buffer(data) or []:
+                if message.get_type() == "COMMAND_LONG" and \
+                        message.command == ardupilotmega.MAV_CMD_REQUEST_MESSAGE:
+                    asked[dst[1]] += 1
+        return True
+
+    _, plant, medium, agents = _swarm(scenario, personality, tap=late, bus=bus, max_time=60)
+    assert medium.finished and all(a.done() for a in agents) and plant.tick == 100
+    trace = simulate(scenario)
+    x = np.array([a.samples.x for a in agents]).transpose(1, 0, 2)
+    sigma = np.array([a.samples.sigma for a in agents]).T
+    assert np.array_equal(x, trace.x) and np.array_equal(sigma, trace.sigma)
+    assert len(asked) == 5 and max(asked.values()) <= 10, asked  # the periods it missed
+    assert medium.subscribed == [2] * 5  # both requests acknowledged by every vehicle
+
+
+def test_a_lockstep_period_that_waits_long_says_what_for(caplog):
+    """The launcher's stall timeout names only the period; the emulator's log says which
+    agents' samples and which vehicles' positions it still waits for, once."""
+    scenario = load_scenario("static-five", {"duration": 5.0, "coupling": "sampled",
+                                             "exchange_period": 0.05})
+
+    def cut(src, dst, data):  # vehicle 3 never reaches the emulator
+        return not (src == ("plant", "vehicle-3") and dst[0] == "medium")
+
+    with caplog.at_level("WARNING", logger="sitl.medium"):
+        _, _, medium, _ = _swarm(scenario, tap=cut, max_time=12)
+    assert not medium.finished and medium.tick == 0
+    said = [r.getMessage() for r in caplog.records if "has waited" in r.getMessage()]
+    assert len(said) == 1 and "period 0 has waited 5 s" in said[0], said
+    assert "samples missing from agents none, positions from vehicles [3]" in said[0]
+
+
 @pytest.mark.parametrize("name", ["five-robots", "formation"])
 def test_stock_pymavlink_decodes_every_datagram_the_services_send(name):
     """Every datagram of a run through the dialect mavutil switches to on MAVLink 2 frames
