@@ -104,18 +104,19 @@ def test_lost_datagrams_are_asked_for_again_and_change_nothing(name):
     assert np.array_equal(x, trace.x) and np.array_equal(sigma, trace.sigma)
 
 
+@pytest.mark.parametrize("cut", ["comes up late", "its first requests lost"])
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])
 def test_an_emulator_that_comes_up_after_the_clock_started_gets_every_position_streamed(
-        personality):
+        personality, cut):
     """The emulator's process can start after the plant's clock has run its first periods
-    (in lockstep the vehicles' motion runs ahead of the chaos), and its first requests
-    then reach nobody. CI once stalled for good at period 1 that way: a position had come
-    to it unasked (the answer to a request for a missing one), so it no longer asked for
-    the stream, and the periods it had missed were kept nowhere. Now the plant keeps every
-    period's GLOBAL_POSITION_INT, the emulator asks for the stream until the vehicle
-    acknowledges it, and the run is the in-process one with the positions streamed, not
-    asked for one period at a time (101 requests a vehicle before, with ArduPilot, which
-    streams nothing unasked)."""
+    (in lockstep the vehicles' motion runs ahead of the chaos), or its first requests can
+    reach a plant not yet listening. Both stalled the run for good before (a CI run, at
+    period 1): a position came to the emulator unasked (PX4 streams to any peer), so it
+    no longer asked for the stream, and the periods it missed were kept nowhere. Now the
+    plant keeps every period's GLOBAL_POSITION_INT and the emulator asks for the stream
+    until the vehicle acknowledges it: the run is the in-process one, with the positions
+    streamed, not asked for one period at a time (101 requests a vehicle, with ArduPilot,
+    when only the plant kept them)."""
     scenario = load_scenario("static-five", {"duration": 5.0, "coupling": "sampled",
                                              "exchange_period": 0.05, "record_interval": 0.5})
     bus = Bus()
@@ -123,8 +124,12 @@ def test_an_emulator_that_comes_up_after_the_clock_started_gets_every_position_s
     asked = collections.Counter()
 
     def late(src, dst, data):
-        if "medium" in (src[0], dst[0]) and bus.services["plant"].tick < 2:
+        if cut == "comes up late" and "medium" in (src[0], dst[0]) and \
+                bus.services["plant"].tick < 2:
             return False  # not up yet: the plant is two periods on (as far as it can go)
+        if cut == "its first requests lost" and (src[0], dst[0]) == ("medium", "plant") and \
+                bus.now < 1.2:
+            return False  # (one hello after another, and the requests for period 0)
         if src[0] == "medium" and dst[0] == "plant":
             for message in parser.parse_buffer(data) or []:
                 if message.get_type() == "COMMAND_LONG" and \
