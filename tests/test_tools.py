@@ -167,3 +167,14 @@ def test_footprint_counts_the_same_code_the_same_twice(tmp_path, capsys, monkeyp
     assert ir_a > 50_000 and l2_a > 500  # an agent's period: ~500 k instructions here
     assert abs(ir_a - ir_b) / ir_a < 0.005 and abs(l2_a - l2_b) / l2_a < 0.02
     assert 0 < ir_limit < ir_a
+
+
+def test_startup_races_runs_every_case_and_reports_a_stall(capsys):
+    """The README's start-up figures: every case of the tool finishes bit for bit on this
+    code, and a case that never lets the emulator hear anything is reported stalled."""
+    tool = _tool("startup_races")
+    assert tool.main(["--scenarios", "static-five"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("| static-five |") == 2 * len(tool.CASES) and "0 of 14 cases stalled" in out
+    never = lambda bus, src, dst: dst[0] == "medium"
+    assert tool.run_case(never, "static-five", "ardupilot")[:2] == (False, False)
