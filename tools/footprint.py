@@ -15,8 +15,10 @@ at a slow one. The writes' own counts are taken in a run with no calls and subtr
 
 Why counts: on this machine the wall time of the same replay moves twofold with the
 hour (``tools/replay.py``'s figures), which buries changes of a few per cent. The counts
-do not move with it: hash seed 0 and no address randomisation (``setarch -R``); two runs
-of the same code agree to about 0.3 %. ``--roots`` runs each checkout's code (its
+do not move with it: hash seed 0, no address randomisation (``setarch -R``), and each
+checkout's numba kernels compiled and cached by a native run of the same calls first (a
+run that compiled them itself counted 0.8 % off one that loaded them); two runs of the
+same code agree to 0.05 % or better. ``--roots`` runs each checkout's code (its
 ``chaoslink`` and ``sitl`` first on the path) on the same tape, side by side, in one
 run. Needs ``valgrind`` and a C compiler (Debian: ``apt install valgrind gcc``); one run
 of 1000 calls takes about a minute, two run at once.
@@ -196,10 +198,31 @@ def main() -> int:
         shutil.rmtree(work, ignore_errors=True)
 
 
+def warm(code_root: Path | None, tape: Path, service: str, calls: int, lib: Path,
+         work: Path) -> None:
+    """The calls of ``service`` on ``code_root``'s code, natively, not counted: every
+    numba kernel (and signature) they use compiled and cached before the counted runs. Two runs that compile at once
+    and one that loads their cache count differently (0.8 % apart in a clean clone's
+    CI; two runs on a warm cache agree to the instruction)."""
+    env = dict(os.environ, PYTHONHASHSEED="0")
+    if code_root is not None:
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(code_root),
+                                                          env.get("PYTHONPATH")]))
+    done = subprocess.run([sys.executable, "-P", str(Path(__file__).resolve()), str(tape),
+                           "--child", "--service", service, "--calls", str(calls), "--evict", "0",
+                           "--helper", str(lib)], env=env, capture_output=True, text=True,
+                          cwd=work, check=False)
+    if done.returncode != 0:
+        raise SystemExit(f"footprint: the warm-up failed ({done.returncode}):\n"
+                         f"{done.stderr[-2000:]}")
+
+
 def _report(args, tape: Path, periods: float, lib: Path, work: Path) -> int:
     runs = [(None, "noop")] + [(root.resolve() if root else None, "") for root in args.roots]
     if args.service == "agent0":
         runs.append((None, "limit"))  # the benchmark's baseline, on the same datagrams
+    for root in dict.fromkeys(root for root, _ in runs):  # each checkout once, in turn
+        warm(root, tape, args.service, args.calls, lib, work)
     with concurrent.futures.ThreadPoolExecutor(max_workers=2) as pool:
         totals = list(pool.map(lambda k: measure(k, runs[k][0], tape, args.service,
                                                  args.calls, args.evict, lib, work,
