@@ -311,7 +311,8 @@ class Plant:
                     past = vehicle.history.get((msg_id, t_ms))
                     if past is not None:
                         out.append(self._send(vehicle, past, peer))
-                    elif self.started and t_ms <= round(self.sim * 1e3):  # (else: early)
+                    elif self.lockstep and self.started and \
+                            t_ms <= round(self.sim * 1e3):  # (else: not yet)
                         self.unanswered += 1
                         log.warning("vehicle %d: message %d of t = %d ms asked for, but "
                                     "not kept (sent to nobody then, or too long ago)",

@@ -130,17 +130,17 @@ KILLED_PART = """
 import os, signal, sys, time
 import numpy as np
 from chaoslink.recording import AgentPart
-part = AgentPart(sys.argv[1], "rid-k", 1, batch=1000, max_age=0.2)
+part = AgentPart(sys.argv[1], "rid-k", 1, batch=1000, max_age=1.0)
 for k in range(30):  # aged past max_age: idle() sends them, without waiting for the write
     part.add(0.1 * k, np.zeros(3), 1.0, 0.0)
 part.idle()
 assert part.rows, "sent before max_age"
-time.sleep(0.25)
+time.sleep(1.05)
 part.idle()
 deadline = time.monotonic() + 10
 while os.path.getsize(sys.argv[1]) < 1000 and time.monotonic() < deadline:
     time.sleep(0.01)  # Rerun's writer thread
-for k in range(30, 50):  # younger than max_age when the process is killed: lost
+for k in range(30, 50):  # younger than max_age (by far) when it is killed: lost
     part.add(0.1 * k, np.zeros(3), 1.0, 0.0)
     part.idle()
 os.kill(os.getpid(), signal.SIGKILL)
