@@ -200,6 +200,7 @@ class Agent:
         self.height, self.climb_rate = 0.0, 0.0  # m above its local origin, m/s up
         self.takeoff_to: float | None = None  # a take-off pending or climbing, to this height
         self.takeoff_acked = False
+        self.streams_set = 0  # acknowledged by the vehicle (_stream_asks): 0, 1, 2
         self.dry_run = dry_run  # stop before arming, with what would happen in self.report
         self.preflight_timeout = preflight_timeout  # s: a check not passed by then fails
         self.preflight_deadline: float | None = None
@@ -304,6 +305,8 @@ class Agent:
         if now >= self.next_retry:
             self.next_retry = now + RETRY
             out.extend(self._retry(now))
+            if self.state not in ("waiting", "configuring", "done"):
+                out.extend(self._stream_asks())  # (configuring: in _configure)
         if self.state == "flying" and not self.lockstep:
             out.extend(self._realtime(now))
         return self._logged(out)
@@ -352,6 +355,14 @@ class Agent:
             return []
         if kind == "COMMAND_ACK" and message.command == mavlink.MAV_CMD_NAV_TAKEOFF:
             self.takeoff_acked = message.result == mavlink.MAV_RESULT_ACCEPTED
+            return []
+        if kind == "COMMAND_ACK" and message.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL \
+                and message.target_component in (0, COMPANION) \
+                and message.result not in (mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+                                           mavlink.MAV_RESULT_IN_PROGRESS):
+            if self.streams_set < 2:
+                self.streams_set += 1
+                return self._stream_asks()  # the next ones at once (none after the last)
             return []
         if kind == "STATUSTEXT":  # why the autopilot refused something: said once
             text = message.text if isinstance(message.text, str) else \
@@ -548,14 +559,29 @@ class Agent:
                 k: v for k, v in vars(self.sc.safety).items() if v is not None},
         }
 
+    def _stream_asks(self):
+        """The streams asked of the vehicle, each until it acknowledges: first the
+        telemetry every period, alone (an acknowledgement of SET_MESSAGE_INTERVAL does not
+        say which message it is for), then the range finder's and the unwanted ones off.
+
+        Not until telemetry comes: PX4 streams to any peer at its defaults, so telemetry
+        comes even when the request was lost (in memory, with the requests of the first
+        half second lost, a lockstep run took 8 times as long, its periods asked for)."""
+        if self.streams_set == 0:
+            return [self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                  mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self.period * 1e6)]
+        if self.streams_set == 1:
+            scan = self.sc.motion.sensor.period * 1e6 if self.scan_ticks else -1.0
+            out = [self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                 mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE, scan)]
+            for unused in (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                           mavlink.MAVLINK_MSG_ID_ATTITUDE):
+                out.append(self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, unused, -1.0))
+            return out
+        return []
+
     def _configure(self):
-        out = [self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                             mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self.period * 1e6)]
-        scan = self.sc.motion.sensor.period * 1e6 if self.scan_ticks else -1.0
-        out.append(self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                                 mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE, scan))
-        for unused in (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_ATTITUDE):
-            out.append(self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, unused, -1.0))
+        out = self._stream_asks()
         if self.home is None:  # autopilots set home once their estimator has a position
             out.append(self._command(mavlink.MAV_CMD_REQUEST_MESSAGE,
                                      mavlink.MAVLINK_MSG_ID_HOME_POSITION))

@@ -147,6 +147,36 @@ def test_an_emulator_that_comes_up_after_the_clock_started_gets_every_position_s
     assert medium.subscribed == [2] * 5  # both requests acknowledged by every vehicle
 
 
+def test_an_agent_asks_for_its_telemetry_stream_until_the_vehicle_acknowledges_it():
+    """PX4 streams telemetry to any peer at its defaults (10 Hz), so an agent whose
+    request for telemetry every period was lost still gets telemetry, and used to fly on
+    with every other period asked for one by one: this run took 14.25 virtual seconds
+    instead of 1.75. Now it asks until the vehicle acknowledges, and the run is the
+    in-process one at the usual pace."""
+    scenario = load_scenario("static-five", {"duration": 5.0, "coupling": "sampled",
+                                             "exchange_period": 0.05, "record_interval": 0.5})
+    bus = Bus()
+    parser = ardupilotmega.MAVLink(None)
+    lost = collections.Counter()
+
+    def lossy(src, dst, data):  # agent 2's requests for its telemetry, for half a second
+        if src[0] == "agent2" and dst[0] == "plant" and bus.now < 0.5:
+            for message in parser.parse_buffer(data) or []:
+                if message.get_type() == "COMMAND_LONG" and \
+                        message.command == ardupilotmega.MAV_CMD_SET_MESSAGE_INTERVAL and \
+                        message.param1 == ardupilotmega.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+                    lost["requests"] += 1
+                    return False
+        return True
+
+    _, _, medium, agents = _swarm(scenario, "px4", tap=lossy, bus=bus, max_time=60)
+    assert lost["requests"] >= 2 and medium.finished and all(a.done() for a in agents)
+    assert bus.now < 3.0 and [a.streams_set for a in agents] == [2] * 5
+    trace = simulate(scenario)
+    x = np.array([a.samples.x for a in agents]).transpose(1, 0, 2)
+    assert np.array_equal(x, trace.x)
+
+
 def test_a_lockstep_period_that_waits_long_says_what_for(caplog):
     """The launcher's stall timeout names only the period; the emulator's log says which
     agents' samples and which vehicles' positions it still waits for, once."""
