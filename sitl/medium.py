@@ -308,8 +308,9 @@ class Medium:
             return
         if kind == "COMMAND_ACK":
             if message.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and \
-                    message.result == mavlink.MAV_RESULT_ACCEPTED and \
-                    message.target_system in (0, MEDIUM_SYSID):
+                    message.result not in (mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+                                           mavlink.MAV_RESULT_IN_PROGRESS) and \
+                    message.target_system in (0, MEDIUM_SYSID):  # (a refusal: asked in vain)
                 self.subscribed[index] = min(2, self.subscribed[index] + 1)
                 if self.subscribed[index] == 1:
                     self.next_hello = self.now  # the next request goes now, not in a second
