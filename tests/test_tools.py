@@ -171,10 +171,14 @@ def test_footprint_counts_the_same_code_the_same_twice(tmp_path, capsys, monkeyp
 
 def test_startup_races_runs_every_case_and_reports_a_stall(capsys):
     """The README's start-up figures: every case of the tool finishes bit for bit on this
-    code, and a case that never lets the emulator hear anything is reported stalled."""
+    code, with its streams set; a case that never lets a position reach the emulator is
+    reported stalled, its positions asked for again and again."""
     tool = _tool("startup_races")
     assert tool.main(["--scenarios", "static-five"]) == 0
     out = capsys.readouterr().out
-    assert out.count("| static-five |") == 2 * len(tool.CASES) and "0 of 14 cases stalled" in out
-    never = lambda bus, src, dst: dst[0] == "medium"
-    assert tool.run_case(never, "static-five", "ardupilot")[:2] == (False, False)
+    cases = 2 * len(tool.CASES)
+    assert out.count("| static-five |") == cases
+    assert f"0 of {cases} cases stalled; 0 finished asking for their inputs one" in out
+    never = lambda bus, src, dst, data: (src[0], dst[0]) == ("plant", "medium")
+    finished, same, _, asked = tool.run_case(never, "static-five", "ardupilot")
+    assert (finished, same) == (False, False) and asked > tool.ONE_BY_ONE

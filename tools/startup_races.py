@@ -23,24 +23,52 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-CASES = {  # name → drop(bus, src, dst): src and dst are (service, link)
-    "plant up 1.5 s late": lambda bus, s, d: "plant" in (s[0], d[0]) and bus.now < 1.5,
+
+
+def _commands(data: bytes) -> list:
+    """The COMMAND_LONGs in a datagram."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    return [m for m in parser.parse_buffer(data) or [] if m.get_type() == "COMMAND_LONG"]
+
+
+def _asks_for(data: bytes, msg_id: int) -> bool:
+    """Whether a datagram is a SET_MESSAGE_INTERVAL for ``msg_id``."""
+    return any(m.command == SET_MESSAGE_INTERVAL and m.param1 == msg_id
+               for m in _commands(data))
+
+
+LOCAL_POSITION_NED, GLOBAL_POSITION_INT = 32, 33  # common.xml's ids
+SET_MESSAGE_INTERVAL, REQUEST_MESSAGE = 511, 512
+ONE_BY_ONE = 25  # requests by one part for past messages: a quarter of the run's periods
+CASES = {  # name → drop(bus, src, dst, data): src and dst are (service, link)
+    "plant up 1.5 s late": lambda bus, s, d, _: "plant" in (s[0], d[0]) and bus.now < 1.5,
     "emulator up once the plant is 2 periods on":
-        lambda bus, s, d: "medium" in (s[0], d[0]) and bus.services["plant"].tick < 2,
-    "emulator up 3 s late": lambda bus, s, d: "medium" in (s[0], d[0]) and bus.now < 3.0,
-    "agent 2 up 2 s late": lambda bus, s, d: "agent2" in (s[0], d[0]) and bus.now < 2.0,
+        lambda bus, s, d, _: "medium" in (s[0], d[0]) and bus.services["plant"].tick < 2,
+    "emulator up 3 s late": lambda bus, s, d, _: "medium" in (s[0], d[0]) and bus.now < 3.0,
+    "agent 2 up 2 s late": lambda bus, s, d, _: "agent2" in (s[0], d[0]) and bus.now < 2.0,
     "emulator → plant lost for 1.2 s":
-        lambda bus, s, d: (s[0], d[0]) == ("medium", "plant") and bus.now < 1.2,
+        lambda bus, s, d, _: (s[0], d[0]) == ("medium", "plant") and bus.now < 1.2,
     "plant → emulator lost for 1.2 s":
-        lambda bus, s, d: (s[0], d[0]) == ("plant", "medium") and bus.now < 1.2,
+        lambda bus, s, d, _: (s[0], d[0]) == ("plant", "medium") and bus.now < 1.2,
     "agents → emulator lost until the plant is 2 periods on":
-        lambda bus, s, d: s[0].startswith("agent") and d[0] == "medium"
+        lambda bus, s, d, _: s[0].startswith("agent") and d[0] == "medium"
         and bus.services["plant"].tick < 2,
+    "agent 2's telemetry stream requests lost for 0.5 s":
+        lambda bus, s, d, data: (s[0], d[0]) == ("agent2", "plant") and bus.now < 0.5
+        and _asks_for(data, LOCAL_POSITION_NED),
+    "the emulator's position stream requests lost for 1.2 s":
+        lambda bus, s, d, data: (s[0], d[0]) == ("medium", "plant") and bus.now < 1.2
+        and _asks_for(data, GLOBAL_POSITION_INT),
 }
 
 
-def run_case(drop, name: str, personality: str) -> tuple[bool, bool, float]:
-    """(finished, equal to the in-process run bit for bit, virtual s it took)."""
+def run_case(drop, name: str, personality: str) -> tuple[bool, bool, float, int]:
+    """(finished, equal to the in-process run bit for bit, virtual s it took, the most
+    REQUEST_MESSAGEs sent to one vehicle: a part that gets its inputs by asking for them
+    one period at a time, its stream not set, shows there)."""
     import numpy as np
     from bus import Bus
 
@@ -57,7 +85,17 @@ def run_case(drop, name: str, personality: str) -> tuple[bool, bool, float]:
     agents = [Agent(scenario, i, lockstep=True) for i in range(scenario.n_agents)]
     bus = Bus()
     bus.swarm(plant, medium, agents)
-    bus.tap = lambda src, dst, data: not drop(bus, src, dst)
+    asked: dict[str, int] = {}
+
+    def tap(src, dst, data) -> bool:
+        if drop(bus, src, dst, data):
+            return False
+        if dst[0] == "plant":
+            requests = sum(m.command == REQUEST_MESSAGE for m in _commands(data))
+            asked[dst[1]] = asked.get(dst[1], 0) + requests  # per vehicle link
+        return True
+
+    bus.tap = tap
     bus.run(lambda: medium.finished and all(a.done() for a in agents), max_time=60.0)
     finished = medium.finished and all(a.done() for a in agents)
     same = False
@@ -66,7 +104,7 @@ def run_case(drop, name: str, personality: str) -> tuple[bool, bool, float]:
         x = np.array([a.samples.x for a in agents]).transpose(1, 0, 2)
         sigma = np.array([a.samples.sigma for a in agents]).T
         same = np.array_equal(x, trace.x) and np.array_equal(sigma, trace.sigma)
-    return finished, same, bus.now
+    return finished, same, bus.now, max(asked.values(), default=0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -80,25 +118,29 @@ def main(argv: list[str] | None = None) -> int:
     import chaoslink
 
     print(f"code: {Path(chaoslink.__file__).parent.parent}")
-    print("| case | scenario | personality | finished | bit for bit | virtual s |")
-    print("|---|---|---|---|---|---|")
-    stalled = total = 0
+    print("| case | scenario | personality | finished | bit for bit | virtual s | "
+          "requests to a vehicle |")
+    print("|---|---|---|---|---|---|---|")
+    stalled = slowed = total = 0
     logging.disable(logging.WARNING)  # the stall reports of the cases that stall
     try:
         for case, drop in CASES.items():
             for name in args.scenarios:
                 for personality in ("px4", "ardupilot"):
-                    finished, same, took = run_case(drop, name, personality)
+                    finished, same, took, asked = run_case(drop, name, personality)
                     total += 1
                     stalled += not finished
+                    slowed += finished and asked > ONE_BY_ONE
                     print(f"| {case} | {name} | {personality} | "
                           f"{'yes' if finished else '**no**'} | "
                           f"{'yes' if same else '-' if not finished else '**no**'} | "
-                          f"{took:.2f} |", flush=True)
+                          f"{took:.2f} | {asked}{' **one by one**' if asked > ONE_BY_ONE else ''}"
+                          " |", flush=True)
     finally:
         logging.disable(logging.NOTSET)
-    print(f"\n{stalled} of {total} cases stalled")
-    return 1 if stalled else 0
+    print(f"\n{stalled} of {total} cases stalled; {slowed} finished asking for their inputs "
+          f"one period at a time (more than {ONE_BY_ONE} requests to a vehicle)")
+    return 1 if stalled or slowed else 0
 
 
 if __name__ == "__main__":
