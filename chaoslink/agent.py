@@ -95,6 +95,7 @@ from .protocol import (
     chaos_name,
     chaos_tx,
     finite_values,
+    interval_settled,
     plausible,
     probe,
     probe_intact,
@@ -356,10 +357,8 @@ class Agent:
         if kind == "COMMAND_ACK" and message.command == mavlink.MAV_CMD_NAV_TAKEOFF:
             self.takeoff_acked = message.result == mavlink.MAV_RESULT_ACCEPTED
             return []
-        if kind == "COMMAND_ACK" and message.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL \
-                and message.target_component in (0, COMPANION) \
-                and message.result not in (mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
-                                           mavlink.MAV_RESULT_IN_PROGRESS):
+        if kind == "COMMAND_ACK" and interval_settled(message) and \
+                message.target_component in (0, COMPANION):
             if self.streams_set < 2:
                 self.streams_set += 1
                 return self._stream_asks()  # the next ones at once (none after the last)

@@ -313,6 +313,16 @@ def _name(message: Message) -> bytes:
 CHAOS_LIMIT = 1e6  # |H|, |r|, σ: an oscillator's output is O(10); beyond this, garbage
 
 
+def interval_settled(ack: Message) -> bool:
+    """A COMMAND_ACK that ends a SET_MESSAGE_INTERVAL request: accepted, or refused for
+    good (asking again cannot change DENIED or UNSUPPORTED; TEMPORARILY_REJECTED and
+    IN_PROGRESS can). The agent and the emulator ask for their streams until one comes;
+    which part it is addressed to, each checks itself."""
+    return ack.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and \
+        ack.result not in (mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+                           mavlink.MAV_RESULT_IN_PROGRESS)
+
+
 def finite_values(message: Message, count: int, limit: float = CHAOS_LIMIT) -> bool:
     """The first ``count`` floats are finite and within ``limit`` (bad values — NaN, inf,
     1e38 — are dropped, not used)."""

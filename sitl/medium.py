@@ -47,6 +47,7 @@ from chaoslink.protocol import (
     chaos_name,
     chaos_rx,
     finite_values,
+    interval_settled,
     probe_echo,
     signing_for,
 )
@@ -307,10 +308,7 @@ class Medium:
             endpoint.drops["other_sysid"] += 1
             return
         if kind == "COMMAND_ACK":
-            if message.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and \
-                    message.result not in (mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
-                                           mavlink.MAV_RESULT_IN_PROGRESS) and \
-                    message.target_system in (0, MEDIUM_SYSID):  # (a refusal: asked in vain)
+            if interval_settled(message) and message.target_system in (0, MEDIUM_SYSID):
                 self.subscribed[index] = min(2, self.subscribed[index] + 1)
                 if self.subscribed[index] == 1:
                     self.next_hello = self.now  # the next request goes now, not in a second

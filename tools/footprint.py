@@ -132,14 +132,20 @@ def child(tape_path: Path, service: str, calls: int, evict_mib: float, lib: Path
     vg.stop()
 
 
-def measure(index: int, code_root: Path | None, tape: Path, service: str, calls: int,
-            evict: float, lib: Path, work: Path, mode: str = "") -> dict[str, int]:
-    """Callgrind's totals for one replay (``code_root``: whose chaoslink and sitl)."""
-    out = work / f"callgrind-{index}"
+def _env(code_root: Path | None) -> dict[str, str]:
+    """A child's environment: hash seed 0, ``code_root``'s packages first on the path."""
     env = dict(os.environ, PYTHONHASHSEED="0")
     if code_root is not None:
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(code_root),
                                                           env.get("PYTHONPATH")]))
+    return env
+
+
+def measure(index: int, code_root: Path | None, tape: Path, service: str, calls: int,
+            evict: float, lib: Path, work: Path, mode: str = "") -> dict[str, int]:
+    """Callgrind's totals for one replay (``code_root``: whose chaoslink and sitl)."""
+    out = work / f"callgrind-{index}"
+    env = _env(code_root)
     command = ["setarch", "-R", "valgrind", "--tool=callgrind", "--instr-atstart=no",
                "--cache-sim=yes", *CACHES, f"--callgrind-out-file={out}",
                sys.executable, "-P", str(Path(__file__).resolve()), str(tape), "--child",
@@ -204,10 +210,7 @@ def warm(code_root: Path | None, tape: Path, service: str, calls: int, lib: Path
     numba kernel (and signature) they use compiled and cached before the counted runs. Two runs that compile at once
     and one that loads their cache count differently (0.8 % apart in a clean clone's
     CI; two runs on a warm cache agree to the instruction)."""
-    env = dict(os.environ, PYTHONHASHSEED="0")
-    if code_root is not None:
-        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(code_root),
-                                                          env.get("PYTHONPATH")]))
+    env = _env(code_root)
     done = subprocess.run([sys.executable, "-P", str(Path(__file__).resolve()), str(tape),
                            "--child", "--service", service, "--calls", str(calls), "--evict", "0",
                            "--helper", str(lib)], env=env, capture_output=True, text=True,
