@@ -16,8 +16,9 @@ at a slow one. The writes' own counts are taken in a run with no calls and subtr
 Why counts: on this machine the wall time of the same replay moves twofold with the
 hour (``tools/replay.py``'s figures), which buries changes of a few per cent. The counts
 do not move with it: hash seed 0, no address randomisation (``setarch -R``), and each
-checkout's numba kernels compiled and cached by a native run of the same calls first (a
-run that compiled them itself counted 0.8 % off one that loaded them); two runs of the
+checkout's numba kernels compiled and cached first, by an uncounted run of the same calls
+under valgrind (which shows numba another CPU, so a native run would not do: a run that
+compiled them itself counted 0.8 % off one that loaded them); two runs of the
 same code agree to 0.05 % or better. ``--roots`` runs each checkout's code (its
 ``chaoslink`` and ``sitl`` first on the path) on the same tape, side by side, in one
 run. Needs ``valgrind`` and a C compiler (Debian: ``apt install valgrind gcc``); one run
@@ -206,12 +207,16 @@ def main() -> int:
 
 def warm(code_root: Path | None, tape: Path, service: str, calls: int, lib: Path,
          work: Path) -> None:
-    """The calls of ``service`` on ``code_root``'s code, natively, not counted: every
-    numba kernel (and signature) they use compiled and cached before the counted runs. Two runs that compile at once
-    and one that loads their cache count differently (0.8 % apart in a clean clone's
-    CI; two runs on a warm cache agree to the instruction)."""
+    """The calls of ``service`` on ``code_root``'s code, not counted: every numba kernel
+    (and signature) they use compiled and cached before the counted runs. A run that
+    compiles and one that loads the cache count differently (0.5-0.8 % apart in a clean
+    clone's CI; two runs on a warm cache agree to the instruction). It runs under
+    valgrind too (``--tool=none``): valgrind shows the program another CPU (``haswell``
+    here, not the host's ``znver5``), numba keys its cache by CPU, and a native warm-up
+    fills the cache for a CPU the counted runs never see."""
     env = _env(code_root)
-    done = subprocess.run([sys.executable, "-P", str(Path(__file__).resolve()), str(tape),
+    done = subprocess.run(["setarch", "-R", "valgrind", "--tool=none", "-q",
+                           sys.executable, "-P", str(Path(__file__).resolve()), str(tape),
                            "--child", "--service", service, "--calls", str(calls), "--evict", "0",
                            "--helper", str(lib)], env=env, capture_output=True, text=True,
                           cwd=work, check=False)
