@@ -91,6 +91,7 @@ from .protocol import (
     PROBE,
     RX,
     Endpoint,
+    SetPositionTargetLocalNed,
     chaos_bye,
     chaos_name,
     chaos_tx,
@@ -650,13 +651,13 @@ class Agent:
         site = self.site  # workspace (y, z) → NED (north, east) metres of the site's frame
         if cmd is not None and cmd.position is not None:
             p, v = site.to_en(cmd.position[0] - self.origin[0]), site.to_en(cmd.velocity[0])
-            message = mavlink.MAVLink_set_position_target_local_ned_message(
+            message = SetPositionTargetLocalNed(
                 t_ms, self.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, POSITION_VELOCITY,
                 float(p[1]), float(p[0]), -float(site.altitude),
                 float(v[1]), float(v[0]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         else:
             (east, north), = site.to_en(accel).tolist()  # its one row
-            message = mavlink.MAVLink_set_position_target_local_ned_message(
+            message = SetPositionTargetLocalNed(
                 t_ms, self.sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, ACCEL_ONLY, 0.0, 0.0, 0.0,
                 0.0, 0.0, 0.0, north, east, self._hold_altitude(), 0.0, 0.0)
         return message

@@ -5,8 +5,12 @@ the agent's transport own those). pymavlink's quirks are wrapped once:
 
 * its parser is a byte stream, so a truncated datagram would swallow the start of the
   next one: every datagram is cut into frames by their length fields and each frame
-  decoded on its own with ``MAVLink.decode`` (which checks length, CRC and signature);
+  decoded on its own, as ``MAVLink.decode`` does it (length, CRC);
 * what ``decode`` rejects, and what is left over, becomes a counted drop by reason;
+* its generic ``decode`` and ``_pack`` cost more than everything else a message goes
+  through: :func:`decode` gives what ``decode`` gives from tables worked out once per
+  message type, and :class:`Lean` frames the messages of every period as ``_pack``
+  frames them, byte for byte (both checked against pymavlink for every message);
 * only ``send()`` advances the sequence number, and we never call ``send()``: each
   :class:`Endpoint` keeps the sequence of its own link;
 * signing (MAVLink 2, a shared 32-byte key): pymavlink signs what we send, but its
@@ -36,6 +40,8 @@ import collections
 import hashlib
 import hmac
 import math
+import operator
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -174,9 +180,10 @@ class Endpoint:
     def receive(self, datagram: bytes) -> list[Message]:
         """Every message of one datagram; anything else is a counted drop.
 
-        The datagram is cut into frames by their length fields and each frame goes to
-        pymavlink's ``decode`` (header, length, CRC, signature checks) on its own: what
-        is cut short or corrupt never reaches into the next datagram.
+        The datagram is cut into frames by their length fields and each frame is
+        decoded on its own (:func:`decode`: header, length, CRC; signatures by
+        :class:`Signing` first): what is cut short or corrupt never reaches into the
+        next datagram.
         """
         size = len(datagram)
         if size > MAX_DATAGRAM:
@@ -199,7 +206,7 @@ class Endpoint:
                     self.drops[reason] += 1
                     continue
             try:
-                message = self._decoder.decode(bytearray(frame))
+                message = decode(frame, self._decoder)
             except mavlink.MAVError as exc:
                 self.drops[_reason(str(exc))] += 1
                 continue
@@ -229,22 +236,154 @@ class Endpoint:
         return bytes(data)
 
 
+_V2_HEADER = struct.Struct("<BBBBBBBHB").unpack_from  # magic … msgid low 16, high 8 bits
+_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
+_IGNORE_CRC = bool(mavlink.MAVLINK_IGNORE_CRC)
+_crc16 = getattr(mavlink, "mcrf4xx", None)  # fastcrc's, pymavlink's own dependency
+
+
+def decode(frame: bytes, decoder: mavlink.MAVLink) -> Message:
+    """pymavlink's ``MAVLink.decode`` of one whole frame, message for message and
+    attribute for attribute, in about half its time (:class:`_Layout`); MAVLink 1 frames,
+    ids outside common.xml and frames whose length is wrong go to ``decoder``'s own."""
+    layout = None
+    if frame[0] == 0xFD and _crc16 is not None:
+        _, mlen, incompat, compat, seq, sysid, compid, low, high = _V2_HEADER(frame)
+        msg_id = low | high << 16
+        layout = _LAYOUTS.get(msg_id) or _layout(msg_id)
+        end = len(frame) - (2 + SIGNATURE_BLOCK if incompat & _SIGNED else 2)
+    if layout is None or mlen != end - 10:
+        return decoder.decode(bytearray(frame))  # (it raises the length error)
+    crc = frame[end] | frame[end + 1] << 8
+    if crc != _crc16(layout.crc_extra, _crc16(frame[1:end], 0xFFFF)) and not _IGNORE_CRC:
+        raise mavlink.MAVError(f"invalid MAVLink CRC in msgID {msg_id} 0x{crc:04x}")
+    payload = frame[10:end]
+    if mlen < layout.size:  # MAVLink 2 drops a payload's trailing zeros
+        payload += bytes(layout.size - mlen)
+    elif mlen > layout.size:  # fields of a newer dialect: not ours to read
+        payload = payload[:layout.size]
+    values = layout.unpack(payload)
+    try:
+        message = layout.cls(*(values if layout.pick is None else layout.pick(values)))
+    except Exception as exc:  # noqa: BLE001  (as pymavlink words it)
+        raise mavlink.MAVError(f"Unable to instantiate MAVLink message of type "
+                               f"{layout.cls} : {exc}") from None
+    buffer = bytearray(frame)
+    message._signed = False  # (pymavlink's decoder holds no key here: Signing checks first)
+    message._msgbuf = buffer
+    message._payload = buffer[6:end]  # sic: pymavlink's, from byte 6 in MAVLink 2 too
+    message._crc = crc
+    message._header = mavlink.MAVLink_header(msg_id, incompat, compat, mlen, seq, sysid,
+                                             compid)
+    return message
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """How pymavlink's ``decode`` turns one message type's payload into the arguments of
+    its generated class, worked out once from that class (``unpacker``, ``orders``,
+    ``lengths``) instead of on every frame.
+
+    ``decode`` spends most of its time on steps that are the same for every frame of a
+    type: it reorders the unpacked values field by field in Python, looks for strings
+    among them one by one, and builds CRC objects. Here that reordering is a precomputed
+    ``pick`` (none where the wire order is the constructor's), the CRC two calls of
+    fastcrc. The result is pymavlink's: the same class built with the same arguments,
+    and the header, buffer, payload and CRC it sets (``tests/test_protocol.py`` checks it
+    against ``decode`` for every message of common.xml, corrupt frames included)."""
+
+    cls: type
+    size: int
+    unpack: Callable
+    crc_extra: bytes
+    pick: Callable | None
+
+
+def _layout(msg_id: int) -> _Layout | None:
+    cls = mavlink.mavlink_map.get(msg_id)
+    if cls is None:
+        return None
+    zero = cls.unpacker.unpack(bytes(cls.unpacker.size))
+    fields = []  # per argument: where in the unpacked values, how many, a string?
+    for order in cls.orders:
+        tip, length = sum(cls.lengths[:order]), cls.lengths[order]
+        fields.append((tip, length, isinstance(zero[tip], bytes)))
+    if [tip for tip, _, _ in fields] == list(range(len(zero))) and \
+            not any(length != 1 or text for _, length, text in fields):
+        pick = None  # the unpacked values are the arguments, as they are
+    elif all(length == 1 and not text for _, length, text in fields) and len(fields) > 1:
+        pick = operator.itemgetter(*(tip for tip, _, _ in fields))
+    else:
+        def pick(values, fields=tuple(fields)):
+            return [values[tip].rstrip(b"\0") if text else values[tip] if length == 1
+                    else list(values[tip:tip + length]) for tip, length, text in fields]
+    _LAYOUTS[msg_id] = layout = _Layout(cls, cls.unpacker.size, cls.unpacker.unpack,
+                                        bytes((cls.crc_extra,)), pick)
+    return layout
+
+
+_LAYOUTS: dict[int, _Layout] = {}
+
+
 # --------------------------------------------------------------------------- chaos messages
 
 
-class ChaosArray(mavlink.MAVLink_debug_float_array_message):
-    """DEBUG_FLOAT_ARRAY, byte for byte as pymavlink packs it, only faster.
+_FRAME_HEADER = struct.Struct("<BBBBBBBHB").pack
+_CRC = struct.Struct("<H").pack
+
+
+class Lean:
+    """A mixin for the messages of every period: pymavlink's ``_pack``, byte for byte
+    and attribute for attribute, at about half its cost.
 
     MAVLink 2 drops a payload's trailing zeros; pymavlink's generic ``_pack`` finds them
-    one byte at a time in Python, about 15 µs for a chaos message whose 58 floats are
-    mostly unused (one per message per period, on every link). ``bytes.rstrip`` finds
-    them in C and hands pymavlink a payload that has none left to drop.
-    """
+    one byte at a time in Python (about 15 µs for a chaos message, whose 58 floats are
+    mostly unused), and builds a header object and two CRC objects on the way.
+    ``bytes.rstrip`` finds them in C, one ``struct`` call packs the header and fastcrc
+    the CRC. MAVLink 1 and signed frames take pymavlink's own path (it signs)."""
 
     def _pack(self, mav, crc_extra, payload, force_mavlink1=False):
-        if not force_mavlink1:
-            payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2 keeps one byte
-        return super()._pack(mav, crc_extra, payload, force_mavlink1)
+        if force_mavlink1 or mav.signing.sign_outgoing or _crc16 is None:
+            return super()._pack(mav, crc_extra, payload, force_mavlink1)
+        payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2 keeps one byte
+        msg_id, size = self._header.msgId, len(payload)
+        self._payload = payload
+        self._header = mavlink.MAVLink_header(msg_id, 0, 0, size, mav.seq, mav.srcSystem,
+                                              mav.srcComponent)
+        frame = _FRAME_HEADER(0xFD, size, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                              msg_id & 0xFFFF, msg_id >> 16) + payload
+        self._crc = _crc16(bytes((crc_extra,)), _crc16(frame[1:], 0xFFFF))
+        frame += _CRC(self._crc)
+        self._msgbuf = bytearray(frame)
+        return frame
+
+
+class ChaosArray(Lean, mavlink.MAVLink_debug_float_array_message):
+    """DEBUG_FLOAT_ARRAY, the chaos messages' carrier, framed by :class:`Lean`."""
+
+
+class LocalPositionNed(Lean, mavlink.MAVLink_local_position_ned_message):
+    """LOCAL_POSITION_NED, framed by :class:`Lean` (a vehicle's telemetry, each period)."""
+
+
+class GlobalPositionInt(Lean, mavlink.MAVLink_global_position_int_message):
+    """GLOBAL_POSITION_INT, framed by :class:`Lean` (the emulator's positions)."""
+
+
+class Attitude(Lean, mavlink.MAVLink_attitude_message):
+    """ATTITUDE, framed by :class:`Lean`."""
+
+
+class ObstacleDistance(Lean, mavlink.MAVLink_obstacle_distance_message):
+    """OBSTACLE_DISTANCE, framed by :class:`Lean` (the range finder's sweep)."""
+
+
+class SetPositionTargetLocalNed(Lean, mavlink.MAVLink_set_position_target_local_ned_message):
+    """SET_POSITION_TARGET_LOCAL_NED, framed by :class:`Lean` (the agent's setpoints)."""
+
+
+LEAN = (ChaosArray, LocalPositionNed, GlobalPositionInt, Attitude, ObstacleDistance,
+        SetPositionTargetLocalNed)
 
 
 def chaos_tx(agent: int, t: float, h: float, sigma: float, sigma_valid: bool = True) -> Message:

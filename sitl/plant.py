@@ -68,7 +68,15 @@ from pymavlink.dialects.v20 import common as mavlink
 from chaoslink import exchange as ex
 from chaoslink import kernel as K
 from chaoslink.motion import scan
-from chaoslink.protocol import Endpoint, plausible, signing_for
+from chaoslink.protocol import (
+    Attitude,
+    Endpoint,
+    GlobalPositionInt,
+    LocalPositionNed,
+    ObstacleDistance,
+    plausible,
+    signing_for,
+)
 from chaoslink.runs import load_scenario
 from chaoslink.simulate import prepare
 from chaoslink.vehicle import (
@@ -710,19 +718,19 @@ class Plant:
             (east, north), (ve, vn) = self.site.to_en(local).tolist(), \
                 self.site.to_en(self.v[i]).tolist()
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return mavlink.MAVLink_local_position_ned_message(
+            return LocalPositionNed(
                 t_ms, north, east, -vehicle.height, vn, ve, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             lat, lon, alt = self._global()
             heading = int(round(math.degrees(math.atan2(ve, vn)) % 360 * 100)) \
                 if math.hypot(ve, vn) > 1e-3 else 65535
             lift = int(round((vehicle.height - self.site.altitude) * 1e3))  # 0 at altitude
-            return mavlink.MAVLink_global_position_int_message(
+            return GlobalPositionInt(
                 t_ms, lat[i], lon[i], alt[i] + lift, int(round(vehicle.height * 1e3)),
                 _cm(vn), _cm(ve), 0, heading)
         if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             yaw = math.atan2(ve, vn) if math.hypot(ve, vn) > 1e-3 else 0.0
-            return mavlink.MAVLink_attitude_message(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
+            return Attitude(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE:
             return self._obstacle_distance(i, t_ms)
         if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
@@ -772,7 +780,7 @@ class Plant:
         cm = self._scans()[i]
         distances = np.full(SECTORS, 65535, dtype=np.int64)  # 65535: a sector we do not scan
         distances[sector_of_ray(np.arange(len(cm)))] = cm
-        return mavlink.MAVLink_obstacle_distance_message(
+        return ObstacleDistance(
             t_ms * 1000, mavlink.MAV_DISTANCE_SENSOR_LASER, distances.tolist(), 5, 1,
             int(round(motion.sensor.max_range * 100)), 5.0, scan_offset(self.site),
             mavlink.MAV_FRAME_GLOBAL)

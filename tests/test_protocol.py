@@ -119,18 +119,96 @@ def test_within_limit_is_its_definition(values, limit):
 _floats = st.floats(width=32, allow_nan=False) | st.just(0.0)
 
 
-@settings(max_examples=300, deadline=None)
-@given(data=st.lists(_floats, min_size=58, max_size=58), used=st.integers(0, 58),
-       seq=st.integers(0, 255), array_id=st.integers(0, 65535))
-def test_chaos_arrays_pack_byte_for_byte_as_pymavlink_does(data, used, seq, array_id):
-    """The faster trailing-zero cut gives pymavlink's own bytes (DEBUG_FLOAT_ARRAY's id,
-    350, exists only in MAVLink 2)."""
-    data = data[:used] + [0.0] * (58 - used)  # unused slots are zero, as on the wire
-    mav = mavlink.MAVLink(None, srcSystem=3, srcComponent=191)
-    ours = pr.ChaosArray(123_456, pr.TX, array_id, data)
-    stock = mavlink.MAVLink_debug_float_array_message(123_456, pr.TX, array_id, data)
+_INTEGERS = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-2**15, 2**15 - 1),
+             "uint16_t": (0, 2**16 - 1), "int32_t": (-2**31, 2**31 - 1),
+             "uint32_t": (0, 2**32 - 1), "int64_t": (-2**63, 2**63 - 1),
+             "uint64_t": (0, 2**64 - 1)}
+
+
+def _value(kind: str, length: int):
+    """A field's values, zero often (MAVLink 2 cuts a payload's trailing zeros)."""
+    if kind == "char":
+        return st.binary(max_size=length)
+    one = _floats if kind == "float" else st.just(0.0) | st.floats(allow_nan=False) \
+        if kind == "double" else st.just(0) | st.integers(*_INTEGERS[kind])
+    return st.lists(one, min_size=length, max_size=length) if length else one
+
+
+@settings(max_examples=1500, deadline=None)
+@given(cls=st.sampled_from(pr.LEAN), data=st.data(), seq=st.integers(0, 255),
+       sysid=st.integers(0, 255), compid=st.integers(0, 255))
+def test_lean_messages_pack_byte_for_byte_as_pymavlink_does(cls, data, seq, sysid, compid):
+    """Each message framed by protocol.Lean: pymavlink's own bytes, and the header, buffer,
+    payload and CRC pymavlink's ``_pack`` leaves on the message; decoded back, the values
+    sent. (DEBUG_FLOAT_ARRAY's id, 350, exists only in MAVLink 2.)"""
+    stock_cls = cls.__mro__[2]
+    kinds = dict(zip(stock_cls.fieldnames, stock_cls.fieldtypes))
+    lengths = dict(zip(stock_cls.ordered_fieldnames, stock_cls.array_lengths))  # wire order
+    args = [data.draw(_value(kinds[name], lengths[name])) for name in stock_cls.fieldnames]
+    mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
     mav.seq = seq
-    got = ours.pack(mav)
-    assert got == stock.pack(mav)
+    ours, stock = cls(*args), stock_cls(*args)
+    assert ours.pack(mav) == stock.pack(mav)
+    assert _attributes(ours) == _attributes(stock)
     (back,) = pr.Endpoint(9).receive(ours.pack(mav))
-    assert list(back.data) == list(np.float32(data))
+    assert type(back) is stock_cls and back.get_seq() == seq
+    assert bytes(back.pack(mav)) == bytes(stock.pack(mav))
+
+
+def _frame(msg_id: int, payload: bytes, seq: int, sysid: int, compid: int,
+           signed: bool, crc_delta: int) -> bytes:
+    """A MAVLink 2 frame of ``payload`` as any sender would frame it, CRC by pymavlink's
+    own x25crc (off by ``crc_delta``); signed: a signature block (of no key: the
+    endpoint decodes after Signing has checked, or without it)."""
+    cls = mavlink.mavlink_map[msg_id]
+    header = bytes([0xFD, len(payload), pr.mavlink.MAVLINK_IFLAG_SIGNED if signed else 0, 0,
+                    seq, sysid, compid, msg_id & 0xFF, (msg_id >> 8) & 0xFF, msg_id >> 16])
+    crc = mavlink.x25crc(header[1:] + payload)
+    crc.accumulate(bytes([cls.crc_extra]))
+    crc = (crc.crc + crc_delta) & 0xFFFF
+    return header + payload + crc.to_bytes(2, "little") + (bytes(range(13)) if signed else b"")
+
+
+def _attributes(message):
+    """Everything a decoded message holds, NaN equal to NaN (by repr)."""
+    state = dict(vars(message))
+    state["_header"] = vars(state["_header"])
+    return repr(sorted(state.items()))
+
+
+@settings(max_examples=3000, deadline=None)
+@given(msg_id=st.sampled_from(sorted(mavlink.mavlink_map)), data=st.data(),
+       seq=st.integers(0, 255), sysid=st.integers(0, 255), compid=st.integers(0, 255),
+       signed=st.booleans(), crc_delta=st.sampled_from([0, 0, 0, 1, 0x100]))
+def test_the_endpoint_decodes_every_message_as_pymavlink_does(msg_id, data, seq, sysid, compid,
+                                                             signed, crc_delta):
+    """protocol.decode (the precomputed layouts) against pymavlink's MAVLink.decode, for
+    every message id of common.xml: any payload (cut short, whole, or longer, as a newer
+    dialect sends), signed or not, a CRC right or wrong. The same message, attribute for
+    attribute, or the same error."""
+    size = mavlink.mavlink_map[msg_id].unpacker.size
+    payload = data.draw(st.binary(min_size=0, max_size=min(255, size + 8)))
+    frame = _frame(msg_id, payload, seq, sysid, compid, signed, crc_delta)
+    reference = mavlink.MAVLink(None, srcSystem=250, srcComponent=1)
+    try:
+        expected = reference.decode(bytearray(frame))
+    except mavlink.MAVError as exc:
+        with pytest.raises(mavlink.MAVError) as raised:
+            pr.decode(frame, mavlink.MAVLink(None, 250, 1))
+        assert pr._reason(str(raised.value)) == pr._reason(str(exc))
+        return
+    got = pr.decode(frame, mavlink.MAVLink(None, 250, 1))
+    assert type(got) is type(expected) and _attributes(got) == _attributes(expected)
+
+
+def test_the_endpoint_decodes_every_message_of_common_xml_once_with_values():
+    """Each message type once, with every byte of its payload set (no trailing zero cut,
+    every string and array full), through Endpoint.receive: what pymavlink decodes."""
+    endpoint = pr.Endpoint(250)
+    for msg_id, cls in sorted(mavlink.mavlink_map.items()):
+        payload = bytes((7 * k + msg_id) % 251 + 1 for k in range(cls.unpacker.size))
+        frame = _frame(msg_id, payload, 9, 3, 1, False, 0)
+        expected = mavlink.MAVLink(None, 250, 1).decode(bytearray(frame))
+        (got,) = endpoint.receive(frame)
+        assert _attributes(got) == _attributes(expected), cls.msgname
+    assert endpoint.received == len(mavlink.mavlink_map) and not endpoint.drops
