@@ -9,7 +9,8 @@
 2. The limit on this machine: the same processes and the same message pattern per
    period — LOCAL_POSITION_NED plant → agent, GLOBAL_POSITION_INT plant → emulator,
    DEBUG_FLOAT_ARRAY agent → emulator → agent, SET_POSITION_TARGET_LOCAL_NED agent →
-   plant, each encoded and decoded with pymavlink — with blocking sockets and no
+   plant, each encoded and decoded as the swarm does (pymavlink's messages and bytes,
+   by protocol.decode and protocol.Lean) — with blocking sockets and no
    dynamics, no estimator, no recording, no logs. Its agents keep the swarm's
    dependencies: the setpoint of period k waits for the position of t_k, the sample for
    t_(k+1) for r_k, and the setpoint runs at most one period ahead (the swarm's lockstep
@@ -197,11 +198,18 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
     def endpoint(sysid):
         return mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
 
-    def decode(mav, data):
-        return [mav.decode(bytearray(data))]  # one whole frame per datagram: pymavlink's fastest path
+    # the swarm's codec: pymavlink's messages and bytes, by the swarm's decode and pack
+    # paths (protocol.decode, protocol.Lean); one whole frame per datagram
+    from chaoslink.protocol import (
+        ChaosArray,
+        GlobalPositionInt,
+        LocalPositionNed,
+        SetPositionTargetLocalNed,
+    )
+    from chaoslink.protocol import decode as decode_frame
 
-    # ChaosArray: pymavlink's bytes, by the swarm's pack path
-    from chaoslink.protocol import ChaosArray
+    def decode(mav, data):
+        return [decode_frame(data, mav)]
 
     if role == "plant":
         socks = [_bound(base_port + 10 * i) for i in range(count)]
@@ -221,9 +229,9 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
             if k == 50:
                 started, cpu = time.perf_counter(), time.process_time()
             for i in range(count):
-                socks[i].sendto(mavlink.MAVLink_local_position_ned_message(
+                socks[i].sendto(LocalPositionNed(
                     k * 50, 1.0, 2.0, -10.0, 0.0, 0.0, 0.0).pack(mavs[i]), agents[i])
-                socks[i].sendto(mavlink.MAVLink_global_position_int_message(
+                socks[i].sendto(GlobalPositionInt(
                     k * 50, 350842000, -1066504000, 1510000, 10000, 0, 0, 0, 65535
                 ).pack(mavs[i]), mediums[i])
             if k == periods:
@@ -296,7 +304,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                     elif m.get_type() == "DEBUG_FLOAT_ARRAY":
                         signal.add(round(m.time_usec / 50_000))
             while motion < periods and motion in telemetry and motion <= chaos + 1:
-                vehicle.sendto(mavlink.MAVLink_set_position_target_local_ned_message(
+                vehicle.sendto(SetPositionTargetLocalNed(
                     (motion + 1) * 50, i + 1, 1, 1, 0b110000111111, 0, 0, 0, 0, 0, 0, 0.1, 0.2,
                     0, 0, 0).pack(mav), vehicle_addr)
                 motion += 1
@@ -342,10 +350,10 @@ class _LimitAgent:
     def __init__(self, i: int, base_port: int, medium_port: int, mav, tx_data: list) -> None:
         from pymavlink.dialects.v20 import common as mavlink
 
-        from chaoslink.protocol import ChaosArray
+        from chaoslink.protocol import ChaosArray, SetPositionTargetLocalNed
 
         self.i, self.mav, self.tx_data = i, mav, tx_data
-        self.mavlink, self.ChaosArray = mavlink, ChaosArray
+        self.ChaosArray, self.SetPositionTargetLocalNed = ChaosArray, SetPositionTargetLocalNed
         mav.srcComponent = 191
         self.vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.medium = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -369,7 +377,7 @@ class _LimitAgent:
         i, mav = self.i, self.mav
         while self.motion < periods and self.motion in self.telemetry and \
                 self.motion <= self.chaos + 1:
-            self.vehicle.sendto(self.mavlink.MAVLink_set_position_target_local_ned_message(
+            self.vehicle.sendto(self.SetPositionTargetLocalNed(
                 (self.motion + 1) * 50, i + 1, 1, 1, 0b110000111111, 0, 0, 0, 0, 0, 0, 0.1,
                 0.2, 0, 0, 0).pack(mav), self.vehicle_addr)
             self.motion += 1

@@ -85,6 +85,8 @@ class _Limit:
         import bench_swarm
         from pymavlink.dialects.v20 import common as mavlink
 
+        from chaoslink.protocol import decode
+
         mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         # (its first two sends, at construction, go to the limit's ports, where nothing
         # listens when no benchmark runs)
@@ -93,9 +95,10 @@ class _Limit:
         self.agent.medium.close()
         self.agent.vehicle = self.agent.medium = _Discard()
         self.mav, self.periods = mav, periods
+        self.decode = decode  # the swarm's, as bench_swarm's limit decodes
 
     def on_datagram(self, link, data, peer, now):
-        self.agent.on_message(self.mav.decode(bytearray(data)))
+        self.agent.on_message(self.decode(data, self.mav))
         self.agent.advance(self.periods)
 
     def on_timer(self, now):
