@@ -100,6 +100,7 @@ from .protocol import (
     plausible,
     probe,
     probe_intact,
+    rebooted,
     signing_for,
     within_limit,
 )
@@ -182,6 +183,7 @@ class Agent:
         self.last_telemetry_wall: float | None = None  # real time: the vehicle link's watch
         self.vehicle_lost = False
         self.vehicle_losses = 0
+        self.vehicle_reboots = 0  # seen in real time, by time_boot_ms going back
         self.mode_losses = 0
         self.next_resume = 0.0
         self.guard = Guard(scenario.safety, scale=self.site.scale,
@@ -198,6 +200,7 @@ class Agent:
         self.home = None  # the vehicle's HOME_POSITION: it has a position estimate
         self.origin: np.ndarray | None = None  # its local NED origin on the site, (1, 2)
         self.shifted = False  # that origin is not the site's (LOCAL_POSITION_NED is shifted)
+        self.relocating = False  # rebooted: its origin is found again, zero setpoints till then
         self.last_local = None  # (time_boot_ms, position, velocity) in its local frame
         self.height, self.climb_rate = 0.0, 0.0  # m above its local origin, m/s up
         self.takeoff_to: float | None = None  # a take-off pending or climbing, to this height
@@ -334,8 +337,12 @@ class Agent:
             return []
         if kind == "LOCAL_POSITION_NED":
             tick = self._tick_of_ms(message.time_boot_ms)
+            again = []
             if not self.lockstep:  # real time flies on the latest: an autopilot's
                 self.telemetry.clear()  # time_boot_ms counts from its own boot
+                if self.last_local is not None and \
+                        rebooted(self.last_local[0], message.time_boot_ms):
+                    again = self._vehicle_rebooted(message.time_boot_ms)
             # NED metres of the vehicle's frame → workspace (y, z): position, velocity
             both = self.site.from_en(np.array([[message.y, message.x],
                                                [message.vy, message.vx]]))
@@ -347,8 +354,9 @@ class Agent:
                 local = local + self.origin
             self.telemetry[tick] = ex.Telemetry(local, velocity)
             if self.state in ("configuring", "taking_off"):
-                return self._advance_state(now)
-        if kind == "GLOBAL_POSITION_INT" and self.origin is None:
+                return again + self._advance_state(now)
+            return again
+        if kind == "GLOBAL_POSITION_INT" and (self.origin is None or self.relocating):
             return self._locate_origin(message, now)
         if kind == "HOME_POSITION":
             self.home = message
@@ -381,6 +389,22 @@ class Agent:
                 self.scans.clear()
             self.scans[self._tick_of_ms(message.time_usec / 1000.0)] = self._ranges(message)
         return []
+
+    def _vehicle_rebooted(self, boot_ms: int):
+        """Real time: the vehicle's clock went back, it rebooted and forgot the streams it
+        was asked for: ask again, now (PX4 streams its defaults meanwhile, ArduPilot
+        nothing). Its EKF may have a new origin: found again as before arming, the
+        setpoints zero till then. Its mode is lost too: that is the pilot's to give back
+        (_advance_state)."""
+        self.vehicle_reboots += 1
+        log.warning("agent %d: vehicle %d rebooted (time_boot_ms %d, then %d): asking for its "
+                    "streams again", self.i, self.sysid, self.last_local[0], boot_ms)
+        self.streams_set, self.relocating = 0, True
+        return [*self._stream_asks(), self._ask_position()]
+
+    def _ask_position(self):
+        return self._command(mavlink.MAV_CMD_REQUEST_MESSAGE,
+                             mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
 
     @staticmethod
     def _plausible(kind: str, message) -> bool:
@@ -471,9 +495,11 @@ class Agent:
             offset = np.zeros(2)
         self.origin = offset[None, :]
         self.shifted = bool(offset.any())
-        if self.shifted:
-            log.info("agent %d: vehicle %d's local origin is at (%.2f, %.2f) on the site",
-                     self.i, self.sysid, *offset)
+        if self.shifted or self.relocating:
+            log.info("agent %d: vehicle %d's local origin is at (%.2f, %.2f) on the site%s",
+                     self.i, self.sysid, *offset, " (after its reboot)" if self.relocating
+                     else "")
+        self.relocating = False
         return self._advance_state(now) if self.state == "configuring" else []
 
     def farewell(self):
@@ -586,8 +612,7 @@ class Agent:
             out.append(self._command(mavlink.MAV_CMD_REQUEST_MESSAGE,
                                      mavlink.MAVLINK_MSG_ID_HOME_POSITION))
         if self.origin is None:  # where the vehicle's local frame is on the site
-            out.append(self._command(mavlink.MAV_CMD_REQUEST_MESSAGE,
-                                     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT))
+            out.append(self._ask_position())
         return out
 
     def _retry(self, now: float):
@@ -636,6 +661,8 @@ class Agent:
                 out.append(self._command(mavlink.MAV_CMD_REQUEST_MESSAGE,
                                          mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE))
             return out
+        if self.state == "flying" and self.relocating:
+            return [self._ask_position()]
         return []
 
     def _command(self, command: int, *params: float):
@@ -793,6 +820,7 @@ class Agent:
         lost = now - self.last_telemetry_wall > self.link_timeout
         if lost and not self.vehicle_lost:
             self.vehicle_lost, self.vehicle_losses = True, self.vehicle_losses + 1
+            self.streams_set = 0  # it may have forgotten them: asked again until acknowledged
             log.warning("agent %d: no telemetry from vehicle %d for %.1f s: the vehicle link "
                         "is lost (its autopilot's failsafe holds it)", self.i, self.sysid,
                         now - self.last_telemetry_wall)
@@ -882,7 +910,8 @@ class Agent:
                 "replies": len(lat), "latency_s": lat.round(7).tolist(),
                 "safety": dict(self.guard.counts) if self.guard is not None else {},
                 "holds": self.holds, "mode_losses": self.mode_losses,
-                "vehicle_link_losses": self.vehicle_losses}
+                "vehicle_link_losses": self.vehicle_losses,
+                "vehicle_reboots": self.vehicle_reboots}
 
     def _period(self, k: int, telem: ex.Telemetry, ranges, signal, now: float | None = None):
         """Command, integrate, record, transmit: one exchange period from t_k (real time)."""
@@ -900,8 +929,8 @@ class Agent:
                          self.setup.kind == "tracks" else slice(None))
         if self.guard is not None:
             cmd = self._guarded(cmd, telem)
-        if self.held or self.vehicle_lost:  # a link is lost: the vehicle holds
-            cmd = ex.Command(np.zeros((1, 2)))  # (_link_watch, _vehicle_watch)
+        if self.held or self.vehicle_lost or self.relocating:  # a link is lost, or the
+            cmd = ex.Command(np.zeros((1, 2)))  # frame: hold (_link_watch, _vehicle_watch)
         self.last_setpoint = self._setpoint_message(cmd.accel, round((t + self.period) * 1e3),
                                                     cmd)
         setpoint = ("vehicle", self.vehicle_link.encode(self.last_setpoint), None)

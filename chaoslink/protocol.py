@@ -462,6 +462,16 @@ def interval_settled(ack: Message) -> bool:
                            mavlink.MAV_RESULT_IN_PROGRESS)
 
 
+REBOOT_BACKSTEP_MS = 1000  # time_boot_ms going back this far: the vehicle rebooted
+
+
+def rebooted(before_ms: int, now_ms: int) -> bool:
+    """A vehicle's ``time_boot_ms`` went back by more than a second: it rebooted (and
+    forgot what it was asked to stream). Not a datagram overtaken by a newer one (that is
+    a period or two), nor the uint32 wrapping after 49.7 days (back by nearly 2^32)."""
+    return REBOOT_BACKSTEP_MS < before_ms - now_ms < 2**31
+
+
 def finite_values(message: Message, count: int, limit: float = CHAOS_LIMIT) -> bool:
     """The first ``count`` floats are finite and within ``limit`` (bad values — NaN, inf,
     1e38 — are dropped, not used)."""

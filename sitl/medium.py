@@ -49,6 +49,7 @@ from chaoslink.protocol import (
     finite_values,
     interval_settled,
     probe_echo,
+    rebooted,
     signing_for,
 )
 from chaoslink.runs import load_scenario
@@ -59,6 +60,7 @@ log = logging.getLogger("sitl.medium")
 MEDIUM_SYSID = 250
 RETRY = 0.2  # s before a missing vehicle position is requested again
 STALL_REPORT = 5.0  # s a lockstep period waits before the log says what for
+STREAM_QUIET = 1.0  # s without a position from a subscribed vehicle: asked for them again
 UNWANTED = tuple((m, -1.0) for m in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                                      mavlink.MAVLINK_MSG_ID_ATTITUDE,
                                      mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE))
@@ -140,6 +142,10 @@ class Medium:
         # what each vehicle has acknowledged (_hello): 0 nothing, 1 the positions' stream,
         # 2 that too and the unwanted streams off
         self.subscribed = [0] * self.count
+        self.fix_seen: list[tuple[int, float] | None] = [None] * self.count  # real time:
+        # each vehicle's last time_boot_ms and when it came (a reboot, a stream gone quiet)
+        self.vehicle_reboots = 0
+        self.streams_lost = 0
         self.held_r = np.zeros(self.count)
         self.held_h = np.zeros(self.count)
         self.stats = [LinkStats() for _ in range(self.count)]
@@ -210,6 +216,8 @@ class Medium:
         out = []
         if now >= self.next_hello:
             self.next_hello = now + 1.0
+            if not self.lockstep:
+                self._quiet_streams(now)
             out.extend(self._hello())
         if self.lockstep:
             if self.waiting_since is not None and now - self.waiting_since > RETRY:
@@ -322,6 +330,14 @@ class Medium:
             return
         tick = round(message.time_boot_ms / (self.period * 1e3))
         self.latest_position[index] = fix
+        if not self.lockstep:
+            seen = self.fix_seen[index]
+            if seen is not None and rebooted(seen[0], message.time_boot_ms):
+                self.vehicle_reboots += 1
+                log.warning("vehicle %d rebooted (time_boot_ms %d, then %d): asking for its "
+                            "positions again", index + 1, seen[0], message.time_boot_ms)
+                self._subscribe_again(index)
+            self.fix_seen[index] = (message.time_boot_ms, self.now)
         if not self.lockstep or tick < self.tick:
             return  # real time uses the latest fix; lockstep: a repeat of a relayed period
         if (index, tick) not in self.positions:
@@ -503,6 +519,25 @@ class Medium:
                 out.append((f"vehicle-{i}", endpoint.encode(ask), None))
         return out
 
+    def _subscribe_again(self, index: int) -> None:
+        """Ask vehicle ``index`` for its positions again, now (_hello), until it
+        acknowledges: it has forgotten the stream (a reboot), or it went quiet."""
+        self.subscribed[index] = 0
+        self.next_hello = self.now
+
+    def _quiet_streams(self, now: float) -> None:
+        """Real time: a vehicle whose positions stopped for STREAM_QUIET s while it was
+        subscribed is asked again. A rebooted ArduPilot streams nothing unasked, so its
+        clock going back (_from_vehicle) is never seen; a vehicle that is gone is asked
+        once a second, as at start-up, at no cost to anyone."""
+        for index, seen in enumerate(self.fix_seen):
+            if seen is not None and self.subscribed[index] == 2 and \
+                    now - seen[1] > STREAM_QUIET:
+                self.streams_lost += 1
+                log.warning("vehicle %d: no position for %.1f s: asking for them again",
+                            index + 1, now - seen[1])
+                self._subscribe_again(index)
+
     def _report_wait(self, now: float) -> None:
         """Lockstep: a period that waits long says what for, once (the launcher's stall
         timeout names only the period)."""
@@ -538,6 +573,8 @@ class Medium:
         if not self.lockstep:
             out["late_samples"], out["held_periods"] = self.late_samples, self.held_periods
             out["skipped_periods"] = self.skipped_periods
+            out["vehicle_reboots"], out["streams_lost"] = self.vehicle_reboots, \
+                self.streams_lost
         return out
 
 

@@ -23,6 +23,12 @@ behaves like an autopilot:
   may have flown on before an emulator finds it lost a position);
 * COMMAND_LONG arm/disarm, DO_SET_MODE, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, answered
   with COMMAND_ACK; PX4's OFFBOARD is refused until setpoints have streamed for 1 s;
+* MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (param1 = 1, real time only): the vehicle is silent
+  for ``REBOOT_S``, then comes back as an autopilot does from a reboot: disarmed, in its
+  first mode, ``time_boot_ms`` from 0 again, every peer's stream settings forgotten and
+  (``local_origin="boot"``) its local NED origin where it is now.
+  Armed, it refuses unless param6 is ArduPilot's force code 20190226 (a brown-out in
+  flight, for tests of what the agent and the emulator do about it);
 * SET_POSITION_TARGET_LOCAL_NED (acceleration, velocity, or position with velocity)
   followed only while armed in GUIDED/OFFBOARD; without a new setpoint for the
   personality's timeout (ArduPilot GUID_TIMEOUT 3 s, PX4 offboard loss 0.5 s of
@@ -99,6 +105,8 @@ HISTORY = 32  # lockstep: streamed messages kept per vehicle, for requests of a 
 # asks for period by period, and it may have subscribed only after the clock started
 ALWAYS_KEPT = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 LOCKSTEP_AHEAD = 2  # lockstep: periods ahead of the clock a setpoint may be stamped for
+REBOOT_S = 1.0  # s of wall time a rebooting vehicle is silent
+FORCE_REBOOT = 20190226  # param6 of ArduPilot's reboot: even armed
 IDLE_STREAM = 0.25  # s of wall time between position reports before the clock starts
 WALL_STREAMS = {mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
                 mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
@@ -172,6 +180,8 @@ class Vehicle:
     height: float = 0.0        # m above home (set by the plant: its flight altitude)
     grounded: bool = False     # on the ground until a take-off (on_ground copters)
     climb: tuple | None = None  # (wall start, from height, to height, m/s) of a take-off
+    back_at: float | None = None  # rebooting: silent until this wall time
+    clock_ms: int = 0          # the plant's boot clock at this vehicle's (last) boot
 
     @property
     def following(self) -> bool:
@@ -252,9 +262,10 @@ class Plant:
                             if m != mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE
                             or self.kind == "leader"]
         self.on_ground = on_ground
+        self.first_mode = adapter.hold_mode if personality == "px4" else 0
         for vehicle in self.vehicles:  # on the ground: PX4 in HOLD, ArduPilot in STABILIZE
             # (Copter) or MANUAL (Rover), both mode 0
-            vehicle.mode = adapter.hold_mode if personality == "px4" else 0
+            vehicle.mode = self.first_mode
             vehicle.grounded = on_ground
             vehicle.height = 0.0 if on_ground else float(self.site.altitude)
         self.next_heartbeat = clock_start
@@ -292,6 +303,10 @@ class Plant:
 
     def on_datagram(self, link: str, data: bytes, peer, now: float):
         vehicle = self.by_link[link]
+        self._reboots(now)
+        if vehicle.back_at is not None:
+            vehicle.endpoint.drops["rebooting"] += 1
+            return []
         out = self._climbs(now)
         if self.started and not self.lockstep:  # what arrives now applies from now on
             out.extend(self._advance_realtime(now))
@@ -336,11 +351,13 @@ class Plant:
             self.recorder.idle()
 
     def on_timer(self, now: float):
+        self._reboots(now)
         out = self._climbs(now)
         if now >= self.next_heartbeat:
             self.next_heartbeat = now + 1.0
             for vehicle in self.vehicles:
-                out.append(self._send(vehicle, self._heartbeat(vehicle)))
+                if vehicle.back_at is None:
+                    out.append(self._send(vehicle, self._heartbeat(vehicle)))
         if now >= self.wall_due:
             out.extend(self._wall_streams(now))
         if self.started and not self.lockstep:
@@ -361,6 +378,8 @@ class Plant:
         loop over every vehicle runs once a second, not on every wake-up)."""
         out, due = [], math.inf
         for vehicle in self.vehicles:
+            if vehicle.back_at is not None:
+                continue  # rebooting
             for msg_id, interval in WALL_STREAMS.items():
                 at = vehicle.next_wall.get(msg_id, 0.0)
                 if msg_id in POSITION_MESSAGES:  # not before the estimate is good
@@ -459,6 +478,8 @@ class Plant:
             else:
                 streams.intervals[msg_id] = interval / 1e6
             streams.next_due.pop(msg_id, None)
+        elif c == mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN:
+            result = self._reboot(vehicle, cmd, now)
         elif c == mavlink.MAV_CMD_REQUEST_MESSAGE:
             if int(cmd.param1) in POSITION_MESSAGES and not self.has_position(now):
                 result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # no estimate yet
@@ -474,6 +495,38 @@ class Plant:
             result = mavlink.MAV_RESULT_UNSUPPORTED
         return mavlink.MAVLink_command_ack_message(c, result, 0, 0, cmd.get_srcSystem(),
                                                    cmd.get_srcComponent())
+
+    def _reboot(self, vehicle: Vehicle, cmd, now: float) -> int:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: the autopilot goes down now (after its ack)
+        and is back ``REBOOT_S`` later (:meth:`_reboots`)."""
+        if cmd.param1 != 1:
+            return mavlink.MAV_RESULT_UNSUPPORTED  # only the autopilot's own reboot
+        if self.lockstep:  # time_boot_ms is the lockstep clock: it would start over
+            return mavlink.MAV_RESULT_DENIED
+        if vehicle.armed and cmd.param6 != FORCE_REBOOT:
+            self.notices.append((vehicle, "Disarm before reboot"))
+            return mavlink.MAV_RESULT_DENIED
+        log.warning("vehicle %d: rebooting (back in %g s)", vehicle.index + 1, REBOOT_S)
+        vehicle.back_at = now + REBOOT_S
+        vehicle.armed, vehicle.setpoint, vehicle.holding = False, None, False
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def _reboots(self, now: float) -> None:
+        """Vehicles back from a reboot: as autopilots boot, with nothing of before kept
+        but where they are (disarmed, the first mode, no peer's stream settings, the boot
+        clock from 0)."""
+        for vehicle in self.vehicles:
+            if vehicle.back_at is not None and now >= vehicle.back_at:
+                vehicle.back_at = None
+                vehicle.mode, vehicle.streamed, vehicle.stream_since = self.first_mode, None, None
+                vehicle.stream_count, vehicle.climb = 0, None
+                vehicle.peers.clear()
+                vehicle.next_wall.clear()
+                vehicle.history.clear()
+                vehicle.clock_ms = round(self.sim * 1e3) + self.boot_ms
+                if self.local_origin is not None:  # a new EKF origin: where it booted
+                    self.local_origin[vehicle.row] = self.p[vehicle.row]
+                log.warning("vehicle %d: back from its reboot", vehicle.index + 1)
 
     def _takeoff(self, vehicle: Vehicle, cmd, now: float) -> int:
         """MAV_CMD_NAV_TAKEOFF, as each autopilot takes it (module docstring)."""
@@ -674,6 +727,8 @@ class Plant:
         due_by = sim + 1e-9
         t_ms = int(round(sim * 1e3)) if self.lockstep else None  # the history's key
         for vehicle in self.vehicles:
+            if vehicle.back_at is not None:
+                continue  # rebooting
             link = self.link(vehicle.index)
             for msg_id in self.sim_streams:  # (self._interval, inlined: every period)
                 default = SIM_STREAMS[msg_id] if self.default_streams else None
@@ -710,7 +765,7 @@ class Plant:
 
     def _message(self, vehicle: Vehicle, msg_id: int):
         i = vehicle.row
-        t_ms = int(round(self.sim * 1e3)) + self.boot_ms
+        t_ms = int(round(self.sim * 1e3)) + self.boot_ms - vehicle.clock_ms
         local = self._local(i, self.p[i])
         if self.site.identity:  # Python floats: cheap
             (east, north), (ve, vn) = local.tolist(), self.v[i].tolist()

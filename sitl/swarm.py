@@ -600,7 +600,8 @@ def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_
                               key=lambda p: int(p.stem.split("-")[1]))]
     summary["swarm"]["safety"] = [a.get("safety", {}) for a in agents]  # interventions
     summary["swarm"]["failsafe"] = [  # per agent (a restarted one: since its restart)
-        {key: a.get(key, 0) for key in ("holds", "mode_losses", "vehicle_link_losses")}
+        {key: a.get(key, 0) for key in ("holds", "mode_losses", "vehicle_link_losses",
+                                        "vehicle_reboots")}
         for a in agents]
     if options.realtime:
         summary["swarm"]["realtime"] = realtime_figures(agents, channel)

@@ -372,3 +372,38 @@ def test_uptime_shifts_time_boot_ms_in_real_time_only():
     assert gcs.last("LOCAL_POSITION_NED").time_boot_ms >= 600_000
     with pytest.raises(ValueError, match="uptime needs the real-time clock"):
         Plant(load("five-robots"), lockstep=True, uptime=600.0)
+
+
+def test_a_reboot_silences_the_vehicle_then_it_boots_afresh():
+    """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, as autopilots take it: refused armed (unless
+    forced, ArduPilot's 20190226) and in lockstep (time_boot_ms is its clock); accepted,
+    the vehicle hears and says nothing for REBOOT_S, then is back disarmed, in its first
+    mode, with time_boot_ms from 0 and the peer's stream settings forgotten."""
+    from sitl.plant import FORCE_REBOOT, REBOOT_S
+
+    reboot = mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
+    lockstep = Gcs(Plant(load("five-robots"), lockstep=True))
+    assert lockstep.command(reboot, 1) == DENIED
+    plant = _plant("ardupilot", uptime=100.0)
+    gcs = Gcs(plant)
+    gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, 1e5,
+                now=0.5)
+    gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, now=1.0)
+    assert gcs.command(reboot, 1, now=2.0) == DENIED
+    assert gcs.last("STATUSTEXT").text == "Disarm before reboot"
+    assert gcs.command(reboot, 0, now=2.0) == mavlink.MAV_RESULT_UNSUPPORTED  # (no shutdown)
+    assert gcs.command(reboot, 1, 0, 0, 0, 0, FORCE_REBOOT, now=3.0) == ACCEPTED
+    before = len(gcs.inbox)
+    gcs.tick(3.0 + REBOOT_S / 2)
+    gcs.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 3.0 + REBOOT_S / 2)
+    assert len(gcs.inbox) == before  # down: nothing out, nothing heard
+    assert plant.vehicles[0].endpoint.drops["rebooting"] == 1
+    back = 3.0 + REBOOT_S + 0.1
+    gcs.tick(back)
+    gcs.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), back)
+    beat = gcs.last("HEARTBEAT")
+    assert not beat.base_mode & ARMED and beat.custom_mode == 0
+    assert not plant.vehicles[0].peers[gcs.name].intervals  # forgotten
+    gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                now=back)
+    assert gcs.last("LOCAL_POSITION_NED").time_boot_ms < 1000  # counting from its boot

@@ -212,3 +212,14 @@ def test_the_endpoint_decodes_every_message_of_common_xml_once_with_values():
         (got,) = endpoint.receive(frame)
         assert _attributes(got) == _attributes(expected), cls.msgname
     assert endpoint.received == len(mavlink.mavlink_map) and not endpoint.drops
+
+
+@pytest.mark.parametrize("before, now, expected", [
+    (60_000, 100, True),            # back to its boot: rebooted
+    (60_000, 59_900, False),        # a datagram overtaken by a newer one
+    (60_000, 58_999, True),         # back by more than a second
+    (60_000, 61_000, False),        # forward
+    (2**32 - 50, 30, False),        # uint32 wrapping after 49.7 days
+])
+def test_a_reboot_is_time_boot_ms_going_back_by_more_than_a_second(before, now, expected):
+    assert pr.rebooted(before, now) is expected

@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega
 from chaoslink.agent import Agent, AgentGroup
 from chaoslink.runs import load_scenario
 from chaoslink.simulate import simulate
+from chaoslink.wire import Site
 from sitl.medium import STATS, Medium
 from sitl.plant import Plant
 
@@ -601,3 +602,80 @@ def test_in_real_time_a_periods_sample_goes_out_alone_and_first_changing_no_numb
                           for link, data, _ in out)]
         alone = [out for out in sending if len(out) == 1]
         assert len(alone) >= 0.9 * len(sending) > 50  # every period whose r was in time
+
+
+class Pilot:
+    """A ground station on one vehicle's port that reboots it at ``at`` (bus seconds),
+    armed and flying: a brown-out, by ArduPilot's force code."""
+
+    def __init__(self, sysid: int, at: float) -> None:
+        from chaoslink.protocol import Endpoint
+
+        self.endpoint, self.sysid, self.at = Endpoint(255, 190), sysid, at
+        self.sent, self.acks = False, []
+
+    def deadline(self) -> float:
+        return float("inf") if self.sent else self.at
+
+    def on_timer(self, now: float):
+        from pymavlink.dialects.v20 import common as mavlink
+
+        from sitl.plant import FORCE_REBOOT
+
+        if self.sent or now < self.at:
+            return []
+        self.sent = True
+        reboot = mavlink.MAVLink_command_long_message(
+            self.sysid, 1, mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0, 1, 0, 0, 0, 0,
+            FORCE_REBOOT, 0)
+        return [("vehicle", self.endpoint.encode(reboot), None)]
+
+    def on_datagram(self, link, data, peer, now):
+        self.acks += [m.result for m in self.endpoint.receive(data)
+                      if m.get_type() == "COMMAND_ACK"]
+        return []
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_a_vehicle_that_reboots_in_flight_is_asked_for_its_streams_and_frame_again(
+        personality):
+    """Real time: vehicle 1 reboots mid-run (silent 1 s, then disarmed, its stream
+    settings forgotten, time_boot_ms from 0, a new EKF origin where it is). The agent and
+    the emulator see it (its clock went back; with ArduPilot, which streams nothing
+    unasked, first its telemetry going quiet) and ask for their streams again until
+    acknowledged; the agent finds the new origin, so its telemetry is back in the site's
+    frame; the mode it lost stays lost (the pilot's to give back); the others fly on."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    scenario = load_scenario("three-ellipses", {"duration": 12.0, "coupling": "sampled",
+                                                "exchange_period": 0.05,
+                                                "record_interval": 0.5})
+    scenario = dataclasses.replace(  # 25 m a unit: a vehicle moves metres before its reboot
+        scenario, site=Site(scale=25.0))
+    bus = Bus()
+    pilot = Pilot(2, at=7.0)
+    bus.add("pilot", pilot)
+    bus.connect(("pilot", "vehicle"), ("plant", "vehicle-1"))
+    _, plant, medium, agents = _swarm(scenario, personality, lockstep=False, max_time=120.0,
+                                      step=0.01, bus=bus, local_origin="boot")
+    assert medium.finished and all(a.done() for a in agents)
+    assert pilot.acks == [mavlink.MAV_RESULT_ACCEPTED]
+    vehicle, agent = plant.vehicles[1], agents[1]
+    assert agent.vehicle_reboots == 1 and medium.vehicle_reboots == 1
+    assert agent.mode_losses == 1 and agent.released and not vehicle.armed
+    assert 4.0 * 1e3 < vehicle.clock_ms  # (the reboot came after the clock had started)
+    # asked again and acknowledged: the plant holds each part's intervals once more
+    period = scenario.exchange_period
+    assert vehicle.peers[("agent1", "vehicle")].intervals[
+        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED] == pytest.approx(period)
+    assert vehicle.peers[("medium", "vehicle-1")].intervals[
+        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] == pytest.approx(period)
+    assert agent.streams_set == 2 and medium.subscribed[1] == 2
+    # the new origin found: the last telemetry is where the plant has the vehicle
+    assert not agent.relocating
+    moved = float(np.hypot(*(plant.local_origin[1] - plant.home[1]))) * plant.site.scale
+    assert moved > 1.0  # metres from where it booted first: not the old frame
+    assert np.allclose(agent.origin[0], plant.local_origin[1], atol=0.01)
+    assert np.allclose(agent.last_local[1] + agent.origin[0], plant.p[1], atol=0.01)
+    assert [a.vehicle_reboots for a in agents] == [0, 1, 0]
+    assert [a.mode_losses for a in agents] == [0, 1, 0]
