@@ -14,9 +14,9 @@ computed more than a period late: a scheduling hiccup) are reported beside. Size
 tried in order; it stops after the first that does not.
 
 ``--limit N ...`` measures instead what the message pattern alone allows here:
-bench_swarm's limit (the swarm's message pattern per period, packed and decoded with
-pymavlink, over UDP, with no dynamics, estimator, recording or logs, as fast as the
-lockstep dependencies allow) with one process per vehicle and with the agents in two
+bench_swarm's limit (the swarm's message pattern per period, packed and decoded as the
+swarm does, pymavlink's messages by protocol.decode and protocol.Lean, over UDP, with no
+dynamics, estimator, recording or logs, as fast as the lockstep dependencies allow) with one process per vehicle and with the agents in two
 processes (``--per-process``), beside the swarm itself in lockstep with its agents in
 the same two processes; medians of ``--repeats`` interleaved runs of ``--periods``
 periods per N, beside the periods per second real time at ``--rate`` needs (a swarm
