@@ -109,6 +109,38 @@ def test_mavproxy_headless_sees_and_arms_a_sitl_vehicle(plant, tmp_path):
     assert beats[-1].base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 
+def test_stock_pymavlink_reboots_a_sitl_vehicle_and_it_boots_afresh(plant):
+    """mavutil's own reboot_autopilot(), over UDP to a plant process: acknowledged, the
+    vehicle silent for a second, then back with time_boot_ms counting from its boot."""
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{plant}", source_system=253)
+    gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID,
+                           0, 0, 0)
+    gcs.wait_heartbeat(timeout=10)
+    time.sleep(1.5)  # up a while: its clock well past the second a reboot goes back by
+    before, until = None, time.monotonic() + 0.5
+    while time.monotonic() < until:  # what queued meanwhile: keep the latest position
+        m = gcs.recv_match(blocking=True, timeout=0.1)
+        before = m if m is not None and m.get_type() == "LOCAL_POSITION_NED" else before
+    gcs.reboot_autopilot()
+    ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+    assert ack.command == mavutil.mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
+    assert ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+    acked, heard = time.monotonic(), []
+    while time.monotonic() < acked + 0.8:  # down: nothing from it (past the first 0.2 s,
+        m = gcs.recv_match(blocking=True, timeout=0.1)  # what was on its way)
+        if m is not None and m.get_srcSystem() == 1:
+            heard.append(time.monotonic() - acked)
+    assert not [t for t in heard if t > 0.2], heard
+    after, deadline = None, time.monotonic() + 10
+    while after is None and time.monotonic() < deadline:  # back: a ground station again
+        gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS,
+                               mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        after = gcs.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.5)
+    gcs.close()
+    assert before is not None and after is not None
+    assert after.time_boot_ms < before.time_boot_ms - 1000
+
+
 @pytest.mark.parametrize("fixture, mode", [("plant", (6 << 16)), ("rover_plant", 15)])
 def test_mavsdk_discovers_reads_arms_and_flies_offboard(fixture, mode, request):
     """MAVSDK flies a PX4 copter in OFFBOARD and an ArduPilot rover in GUIDED (15): its
