@@ -251,6 +251,7 @@ class Plant:
         self.arming_refused = 0
         self.notices: list[tuple[Vehicle, str]] = []  # STATUSTEXT owed to a command's sender
         self.unanswered = 0  # past messages asked for that were not kept
+        self.rebooting: set[int] = set()  # indices of the vehicles down in a reboot
         if on_ground and frame != "copter":
             raise ValueError(f"on_ground: only a copter takes off (frame {frame!r} is on the "
                              "ground already)")
@@ -508,6 +509,7 @@ class Plant:
             return mavlink.MAV_RESULT_DENIED
         log.warning("vehicle %d: rebooting (back in %g s)", vehicle.index + 1, REBOOT_S)
         vehicle.back_at = now + REBOOT_S
+        self.rebooting.add(vehicle.index)
         vehicle.armed, vehicle.setpoint, vehicle.holding = False, None, False
         return mavlink.MAV_RESULT_ACCEPTED
 
@@ -515,9 +517,12 @@ class Plant:
         """Vehicles back from a reboot: as autopilots boot, with nothing of before kept
         but where they are (disarmed, the first mode, no peer's stream settings, the boot
         clock from 0)."""
+        if not self.rebooting:  # (every datagram and timer call: no loop over the vehicles)
+            return
         for vehicle in self.vehicles:
             if vehicle.back_at is not None and now >= vehicle.back_at:
                 vehicle.back_at = None
+                self.rebooting.discard(vehicle.index)
                 vehicle.mode, vehicle.streamed, vehicle.stream_since = self.first_mode, None, None
                 vehicle.stream_count, vehicle.climb = 0, None
                 vehicle.peers.clear()
