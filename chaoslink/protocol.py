@@ -236,7 +236,7 @@ class Endpoint:
         return bytes(data)
 
 
-_V2_HEADER = struct.Struct("<BBBBBBBHB").unpack_from  # magic … msgid low 16, high 8 bits
+_V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, flags ×2, seq, sysid, compid, msgid
 _SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
 _IGNORE_CRC = bool(mavlink.MAVLINK_IGNORE_CRC)
 _crc16 = getattr(mavlink, "mcrf4xx", None)  # fastcrc's, pymavlink's own dependency
@@ -248,7 +248,8 @@ def decode(frame: bytes, decoder: mavlink.MAVLink) -> Message:
     ids outside common.xml and frames whose length is wrong go to ``decoder``'s own."""
     layout = None
     if frame[0] == 0xFD and _crc16 is not None:
-        _, mlen, incompat, compat, seq, sysid, compid, low, high = _V2_HEADER(frame)
+        _, mlen, incompat, compat, seq, sysid, compid, low, high = \
+            _V2_HEADER.unpack_from(frame)
         msg_id = low | high << 16
         layout = _LAYOUTS.get(msg_id) or _layout(msg_id)
         end = len(frame) - (2 + SIGNATURE_BLOCK if incompat & _SIGNED else 2)
@@ -328,7 +329,6 @@ _LAYOUTS: dict[int, _Layout] = {}
 # --------------------------------------------------------------------------- chaos messages
 
 
-_FRAME_HEADER = struct.Struct("<BBBBBBBHB").pack
 _CRC = struct.Struct("<H").pack
 
 
@@ -350,8 +350,8 @@ class Lean:
         self._payload = payload
         self._header = mavlink.MAVLink_header(msg_id, 0, 0, size, mav.seq, mav.srcSystem,
                                               mav.srcComponent)
-        frame = _FRAME_HEADER(0xFD, size, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
-                              msg_id & 0xFFFF, msg_id >> 16) + payload
+        frame = _V2_HEADER.pack(0xFD, size, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                                msg_id & 0xFFFF, msg_id >> 16) + payload
         self._crc = _crc16(bytes((crc_extra,)), _crc16(frame[1:], 0xFFFF))
         frame += _CRC(self._crc)
         self._msgbuf = bytearray(frame)

@@ -145,6 +145,14 @@ def _env(code_root: Path | None) -> dict[str, str]:
     return env
 
 
+def _child(tape: Path, service: str, calls: int, evict: float, lib: Path,
+           mode: str = "") -> list[str]:
+    """The command line of one replay in a child (:func:`child`), under whatever tool."""
+    return [sys.executable, "-P", str(Path(__file__).resolve()), str(tape), "--child",
+            "--service", service, "--calls", str(calls), "--evict", str(evict),
+            "--helper", str(lib), *([f"--{mode}"] if mode else [])]
+
+
 def measure(index: int, code_root: Path | None, tape: Path, service: str, calls: int,
             evict: float, lib: Path, work: Path, mode: str = "") -> dict[str, int]:
     """Callgrind's totals for one replay (``code_root``: whose chaoslink and sitl)."""
@@ -152,9 +160,7 @@ def measure(index: int, code_root: Path | None, tape: Path, service: str, calls:
     env = _env(code_root)
     command = ["setarch", "-R", "valgrind", "--tool=callgrind", "--instr-atstart=no",
                "--cache-sim=yes", *CACHES, f"--callgrind-out-file={out}",
-               sys.executable, "-P", str(Path(__file__).resolve()), str(tape), "--child",
-               "--service", service, "--calls", str(calls), "--evict", str(evict),
-               "--helper", str(lib), *([f"--{mode}"] if mode else [])]
+               *_child(tape, service, calls, evict, lib, mode)]
     done = subprocess.run(command, env=env, capture_output=True, text=True, cwd=work,
                           check=False)
     dumps = sorted(work.glob(out.name + ".*"))
@@ -219,10 +225,8 @@ def warm(code_root: Path | None, tape: Path, service: str, calls: int, lib: Path
     fills the cache for a CPU the counted runs never see."""
     env = _env(code_root)
     done = subprocess.run(["setarch", "-R", "valgrind", "--tool=none", "-q",
-                           sys.executable, "-P", str(Path(__file__).resolve()), str(tape),
-                           "--child", "--service", service, "--calls", str(calls), "--evict", "0",
-                           "--helper", str(lib)], env=env, capture_output=True, text=True,
-                          cwd=work, check=False)
+                           *_child(tape, service, calls, 0, lib)], env=env,
+                          capture_output=True, text=True, cwd=work, check=False)
     if done.returncode != 0:
         raise SystemExit(f"footprint: the warm-up failed ({done.returncode}):\n"
                          f"{done.stderr[-2000:]}")
