@@ -343,9 +343,14 @@ class Part:
             self.flush()
 
     def flush(self, *, wait: bool = False) -> None:
-        """Send the buffered rows; start writing them out (``wait``: until written).
+        """Send the buffered rows (``wait``: and wait until they are written).
 
-        Not waiting keeps a real-time loop on time: Rerun writes from its own thread."""
+        Not waiting keeps a real-time loop on time: ``send_columns`` hands the chunk to
+        the file sink, whose own thread writes it at once (it does not pass Rerun's
+        batcher), so a SIGKILL soon after loses nothing sent. A flush that does not wait
+        adds nothing to that and costs the loop a round trip to Rerun's threads, one per
+        batch and part (measured: a part killed 50 ms after its last batch kept every
+        row either way)."""
         if self.rows:
             columns = list(zip(*self.rows))
             self.rows = []
@@ -354,13 +359,23 @@ class Part:
         if self.sent >= self.rotate and not wait:  # (wait: closing; no next file)
             self.rec.flush(timeout_sec=1e38)  # all of it in this file before the next
             self._next_file()
-        else:
-            self.rec.flush(timeout_sec=1e38 if wait else 0.0)
+        elif wait:
+            self.rec.flush(timeout_sec=1e38)
+
+    _warmed: set[type] = set()  # the kinds of part whose path is warm in this process
 
     def warm(self, *row: Any) -> None:
         """Run one row through the logging path into a throwaway in-memory stream: the
         first send costs 10-100 ms (lazy set-up in Rerun and Arrow), which a real-time
-        loop must not pay mid-run."""
+        loop must not pay mid-run.
+
+        Once per kind of part and process: the set-up is the process's, not the
+        stream's (measured: a second part's first batch costs 0.2-0.5 ms with or
+        without a warm-up of its own), and every throwaway stream leaves two of Rerun's
+        threads behind (rerun-io/rerun#2116): a process of 25 agents had 50."""
+        if type(self) in Part._warmed:
+            return
+        Part._warmed.add(type(self))
         real, self.rec = self.rec, rr.RecordingStream(APPLICATION_ID, recording_id="warm-up",
                                                       send_properties=False)
         try:

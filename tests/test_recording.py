@@ -216,3 +216,32 @@ def test_a_swarm_part_is_one_wide_entity_a_batch_read_back_as_the_layout(tmp_pat
             _, values = _series(columns, f"/vehicles/{i}/position/{name}", tmp_path)
             np.testing.assert_array_equal(values, p[:, column, axis])
     assert "/vehicles/1/position/y" not in columns
+
+
+def test_parts_of_one_process_warm_the_logging_path_once_and_leave_no_threads(tmp_path):
+    """A process of many agents has one part each; each warms the logging path
+    (chaoslink.recording.Part.warm) into a throwaway stream, and every such stream
+    leaves two of Rerun's threads behind. The path is the process's: warmed once per kind
+    of part, the other warm-ups start no thread, and the part still writes its rows."""
+    import os
+
+    from rerun.chunk import RrdReader
+
+    from chaoslink.recording import AgentPart, _columns, _series
+
+    def threads() -> int:
+        return len(os.listdir(f"/proc/{os.getpid()}/task"))
+
+    parts = [AgentPart(tmp_path / f"agent-{i}.rrd", "rid-w", i) for i in range(4)]
+    parts[0].warm(0.0, np.zeros(3), 1.0, 0.0)  # (the first of this kind in this process)
+    before = threads()
+    for part in parts[1:]:
+        part.warm(0.0, np.zeros(3), 1.0, 0.0)
+    assert threads() == before
+    parts[3].add(0.5, np.array([1.0, 2.0, 3.0]), 0.25, 0.0)
+    for part in parts:
+        part.close()
+    times, sigma = _series(_columns(RrdReader(str(parts[3].path)).stream().to_chunks()),
+                           "/vehicles/3/sigma", tmp_path)
+    np.testing.assert_allclose(times / 1e9, [0.5])
+    np.testing.assert_allclose(sigma, [0.25])
