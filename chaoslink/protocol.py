@@ -359,7 +359,15 @@ class Lean:
 
 
 class ChaosArray(Lean, mavlink.MAVLink_debug_float_array_message):
-    """DEBUG_FLOAT_ARRAY, the chaos messages' carrier, framed by :class:`Lean`."""
+    """DEBUG_FLOAT_ARRAY, the chaos messages' carrier, framed by :class:`Lean`; its
+    payload packed with the 58 floats passed on in one C call (pymavlink's ``pack``
+    indexes them one by one in Python)."""
+
+    def pack(self, mav, force_mavlink1=False):
+        return self._pack(mav, self.crc_extra,
+                          self.unpacker.pack(self.time_usec, self.array_id, self._name_raw,
+                                             *self.data[:FLOATS]),
+                          force_mavlink1=force_mavlink1)
 
 
 class LocalPositionNed(Lean, mavlink.MAVLink_local_position_ned_message):

@@ -391,17 +391,17 @@ class Medium:
             if not complete:
                 self.held_periods += 1
             h, sigma = np.empty(self.count), np.empty(self.count)
+            samples, old = self.h, k - WINDOW
             for i in range(self.count):
-                sample = self.h.get((i, k))
+                sample = samples.get((i, k))
                 if sample is None:  # hold its latest sample (ex.HOLD_TIME), then H = 0
                     sample = self._latest_before(i, k)
                 h[i], sigma[i] = sample
+                samples.pop((i, old), None)  # (no longer held for anyone: k is relayed)
             if len(self.latest_position) < self.count:
                 continue  # no fix from some vehicle yet: nothing to compute r from
             fixes = [self.latest_position[i] for i in range(self.count)]
             out.extend(self._exchange(k, fixes, h, sigma))
-            for i in range(self.count):
-                self.h.pop((i, k - WINDOW), None)
             for old in [t for t in self.samples_in if t <= k - WINDOW]:
                 del self.samples_in[old]  # (a soak found it growing: one entry a period)
             self.tick = k + 1
