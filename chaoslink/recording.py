@@ -285,6 +285,9 @@ def free_path(path: Path) -> Path:
     return candidate
 
 
+_WARMED: set[type] = set()  # the kinds of part whose logging path is warm in this process
+
+
 class Part:
     """One process's share of a swarm run: its own ``.rrd`` under the run's recording id.
 
@@ -362,8 +365,6 @@ class Part:
         elif wait:
             self.rec.flush(timeout_sec=1e38)
 
-    _warmed: set[type] = set()  # the kinds of part whose path is warm in this process
-
     def warm(self, *row: Any) -> None:
         """Run one row through the logging path into a throwaway in-memory stream: the
         first send costs 10-100 ms (lazy set-up in Rerun and Arrow), which a real-time
@@ -373,9 +374,9 @@ class Part:
         stream's (measured: a second part's first batch costs 0.2-0.5 ms with or
         without a warm-up of its own), and every throwaway stream leaves two of Rerun's
         threads behind (rerun-io/rerun#2116): a process of 25 agents had 50."""
-        if type(self) in Part._warmed:
+        if type(self) in _WARMED:
             return
-        Part._warmed.add(type(self))
+        _WARMED.add(type(self))
         real, self.rec = self.rec, rr.RecordingStream(APPLICATION_ID, recording_id="warm-up",
                                                       send_properties=False)
         try:
