@@ -391,13 +391,13 @@ class Medium:
             if not complete:
                 self.held_periods += 1
             h, sigma = np.empty(self.count), np.empty(self.count)
-            samples, old = self.h, k - WINDOW
+            samples, stale = self.h, k - WINDOW
             for i in range(self.count):
                 sample = samples.get((i, k))
                 if sample is None:  # hold its latest sample (ex.HOLD_TIME), then H = 0
                     sample = self._latest_before(i, k)
                 h[i], sigma[i] = sample
-                samples.pop((i, old), None)  # (no longer held for anyone: k is relayed)
+                samples.pop((i, stale), None)  # (no longer held for anyone: k is relayed)
             if len(self.latest_position) < self.count:
                 continue  # no fix from some vehicle yet: nothing to compute r from
             fixes = [self.latest_position[i] for i in range(self.count)]
