@@ -289,14 +289,13 @@ class Agent:
             out.extend(self._lockstep(now) if self.lockstep else self._realtime(now))
         return self._logged(out)
 
-    def idle(self) -> None:
+    def idle(self, *, batch: bool = True) -> bool:
         """Everything due is sent: write out the tlog (one write per wake-up, not one per
-        datagram: a killed agent loses nothing it has answered) and a batch of the
-        recording."""
+        datagram: a killed agent loses nothing it has answered) and, if ``batch``, a batch
+        of the recording when one is due. True if a batch went out."""
         if self.tlog is not None:
             self.tlog.flush()
-        if self.part is not None:
-            self.part.idle()
+        return batch and self.part is not None and self.part.idle()
 
     def on_timer(self, now: float):
         out = []
@@ -1072,8 +1071,14 @@ class AgentGroup:
         return out
 
     def idle(self) -> None:
+        """Every agent's tlog, and at most one agent's recording batch per wake-up. The
+        agents of a group start together, so their batches fall due together: sent in one
+        go, 25 of them stalled the loop for 12-27 ms, over a period at 100 Hz (a batch
+        costs 0.4-1 ms here, whatever its rows). One at a time, each waits a few
+        wake-ups at most (a group wakes several times a period)."""
+        sent = False
         for agent in self.agents.values():
-            agent.idle()
+            sent = agent.idle(batch=not sent) or sent
 
 
 def _for_agent(template: str | None, index: int) -> str | None:

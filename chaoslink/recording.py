@@ -338,12 +338,18 @@ class Part:
         if len(self.rows) >= 4 * self.batch:  # no idle time at all: do not grow unbounded
             self.flush()
 
-    def idle(self) -> None:
-        """Send a full batch, or rows older than ``max_age`` s (between periods, off the
-        critical path): a process killed outright loses at most that much."""
-        if len(self.rows) >= self.batch or \
-                (self.rows and time.monotonic() - self.oldest > self.max_age):
+    def due(self) -> bool:
+        """A full batch, or rows older than ``max_age`` s, wait to be sent."""
+        return len(self.rows) >= self.batch or \
+            (bool(self.rows) and time.monotonic() - self.oldest > self.max_age)
+
+    def idle(self) -> bool:
+        """Send a batch if one is :meth:`due` (between periods, off the critical path): a
+        process killed outright loses at most ``max_age`` s. True if it sent one."""
+        if self.due():
             self.flush()
+            return True
+        return False
 
     def flush(self, *, wait: bool = False) -> None:
         """Send the buffered rows (``wait``: and wait until they are written).

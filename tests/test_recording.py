@@ -245,3 +245,37 @@ def test_parts_of_one_process_warm_the_logging_path_once_and_leave_no_threads(tm
                            "/vehicles/3/sigma", tmp_path)
     np.testing.assert_allclose(times / 1e9, [0.5])
     np.testing.assert_allclose(sigma, [0.25])
+
+
+def test_a_group_of_agents_sends_one_recording_batch_a_wake_up(tmp_path):
+    """The agents of one process start together, so their parts' batches fall due
+    together; a batch costs a fixed 0.4-1 ms, and all of them in one go stalled a group's
+    loop past a 100 Hz period. chaoslink.agent.AgentGroup.idle sends one a wake-up, each
+    part in its turn, and every row still reaches its file."""
+    from rerun.chunk import RrdReader
+
+    from chaoslink.agent import Agent, AgentGroup
+    from chaoslink.recording import AgentPart, _columns, _series
+    from chaoslink.runs import load_scenario
+
+    scenario = load_scenario("static-five", {"coupling": "sampled", "exchange_period": 0.05})
+    parts = [AgentPart(tmp_path / f"agent-{i}.rrd", "rid-g", i, max_age=0.0)
+             for i in range(4)]
+    group = AgentGroup([Agent(scenario, i, part=parts[i], lockstep=False)
+                        for i in range(4)])
+    for i, part in enumerate(parts):
+        part.add(0.5, np.array([1.0, 2.0, float(i)]), 0.25, 0.0)
+    waiting = []
+    for _ in range(5):
+        group.idle()
+        waiting.append([bool(part.rows) for part in parts])
+    assert waiting == [[False, True, True, True], [False, False, True, True],
+                       [False, False, False, True], [False, False, False, False],
+                       [False, False, False, False]]
+    for part in parts:
+        part.close()
+    for i, part in enumerate(parts):
+        columns = _columns(RrdReader(str(part.path)).stream().to_chunks())
+        times, x3 = _series(columns, f"/vehicles/{i}/oscillator/x3", tmp_path)
+        np.testing.assert_allclose(times / 1e9, [0.5])
+        np.testing.assert_allclose(x3, [float(i)])
