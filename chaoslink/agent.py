@@ -1071,11 +1071,11 @@ class AgentGroup:
         return out
 
     def idle(self) -> None:
-        """Every agent's tlog, and at most one agent's recording batch per wake-up. The
-        agents of a group start together, so their batches fall due together: sent in one
-        go, 25 of them stalled the loop for 12-27 ms, over a period at 100 Hz (a batch
-        costs 0.4-1 ms here, whatever its rows). One at a time, each waits a few
-        wake-ups at most (a group wakes several times a period)."""
+        """Every agent's tlog, and at most one send of the agents' recording batches per
+        wake-up. The agents of a group start together, so their batches fall due
+        together: sent in one go, 25 of them stalled the loop for 12-27 ms, over a period
+        at 100 Hz (a send costs 0.3-1 ms here, whatever its rows). One at a time, each
+        waits a few wake-ups at most (a group wakes several times a period)."""
         sent = False
         for agent in self.agents.values():
             sent = agent.idle(batch=not sent) or sent

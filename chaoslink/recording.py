@@ -32,6 +32,7 @@ run; nothing is logged from inside the dynamics.
 
 from __future__ import annotations
 
+import collections
 import json
 import time
 import uuid
@@ -324,6 +325,7 @@ class Part:
         self._next_file()
         self.rows: list[tuple] = []
         self.oldest: float | None = None  # when the oldest unsent row was added
+        self.pending: collections.deque = collections.deque()  # a batch's sends still to go
 
     def _next_file(self) -> None:
         self.path = free_path(self.first)
@@ -339,20 +341,27 @@ class Part:
             self.flush()
 
     def due(self) -> bool:
-        """A full batch, or rows older than ``max_age`` s, wait to be sent."""
-        return len(self.rows) >= self.batch or \
+        """A send of a batch is left, or a full batch or rows older than ``max_age`` s
+        wait to be sent."""
+        return bool(self.pending) or len(self.rows) >= self.batch or \
             (bool(self.rows) and time.monotonic() - self.oldest > self.max_age)
 
     def idle(self) -> bool:
-        """Send a batch if one is :meth:`due` (between periods, off the critical path): a
-        process killed outright loses at most ``max_age`` s. True if it sent one."""
-        if self.due():
-            self.flush()
-            return True
-        return False
+        """One send of a batch if one is :meth:`due` (between periods, off the critical
+        path): a process killed outright loses at most ``max_age`` s and a few wake-ups.
+        One send, not the batch's all: a send costs 0.3-0.5 ms of CPU here, whatever its
+        rows, and the emulator's dozen in one go (3-4 ms at 40 vehicles) stood between
+        its datagrams in and its answers out. True if it sent."""
+        if not self.pending and self.due():
+            self._batch()
+        if not self.pending:
+            return False
+        self._send_one()
+        return True
 
     def flush(self, *, wait: bool = False) -> None:
-        """Send the buffered rows (``wait``: and wait until they are written).
+        """Send the buffered rows, all of their sends (``wait``: and wait until they are
+        written).
 
         Not waiting keeps a real-time loop on time: ``send_columns`` hands the chunk to
         the file sink, whose own thread writes it at once (it does not pass Rerun's
@@ -360,16 +369,32 @@ class Part:
         adds nothing to that and costs the loop a round trip to Rerun's threads, one per
         batch and part (measured: a part killed 50 ms after its last batch kept every
         row either way)."""
+        self._batch()
+        while self.pending:
+            self._send_one(closing=wait)
+        if wait:
+            self.rec.flush(timeout_sec=1e38)
+
+    def _batch(self) -> None:
+        """The buffered rows as the sends that write them, queued behind any left."""
         if self.rows:
             columns = list(zip(*self.rows))
             self.rows = []
-            self.emit(np.array(columns[0], dtype=float), *columns[1:])
-            self.sent += 1
-        if self.sent >= self.rotate and not wait:  # (wait: closing; no next file)
+            self.pending.extend(self.sends(np.array(columns[0], dtype=float), *columns[1:]))
+            self.pending.append(None)  # the batch's end
+
+    def _send_one(self, *, closing: bool = False) -> None:
+        send = self.pending.popleft()
+        if send is not None:
+            function, *args = send
+            function(self.rec, *args)
+            if self.pending[0] is not None:
+                return
+            self.pending.popleft()
+        self.sent += 1
+        if self.sent >= self.rotate and not closing:  # (closing: no next file)
             self.rec.flush(timeout_sec=1e38)  # all of it in this file before the next
             self._next_file()
-        elif wait:
-            self.rec.flush(timeout_sec=1e38)
 
     def warm(self, *row: Any) -> None:
         """Run one row through the logging path into a throwaway in-memory stream: the
@@ -383,17 +408,20 @@ class Part:
         if type(self) in _WARMED:
             return
         _WARMED.add(type(self))
-        real, self.rec = self.rec, rr.RecordingStream(APPLICATION_ID, recording_id="warm-up",
-                                                      send_properties=False)
+        stream = rr.RecordingStream(APPLICATION_ID, recording_id="warm-up",
+                                    send_properties=False)
         try:
-            self.rec.memory_recording()
-            self.emit(np.array([row[0]], dtype=float), *([value] for value in row[1:]))
-            self.rec.flush()
+            stream.memory_recording()
+            for function, *args in self.sends(np.array([row[0]], dtype=float),
+                                              *([value] for value in row[1:])):
+                function(stream, *args)
+            stream.flush()
         finally:
-            self.rec.disconnect()
-            self.rec = real
+            stream.disconnect()
 
-    def emit(self, t: np.ndarray, *columns: tuple) -> None:  # pragma: no cover - abstract
+    def sends(self, t: np.ndarray, *columns: tuple) -> list[tuple]:  # pragma: no cover
+        """A batch as the sends that write it: ``(function, *args)``, each called with
+        the part's stream first."""
         raise NotImplementedError
 
     def close(self) -> None:
@@ -408,11 +436,12 @@ class PlantPart(Part):
         super().__init__(path, recording_id, **kw)
         self.indices = indices
 
-    def emit(self, t, p, leader):
+    def sends(self, t, p, leader):
         p = np.array(p, dtype=np.float64)
-        _wide(self.rec, RAW_PLANT, t, _indexed(p, self.indices))
+        out = [(_wide, RAW_PLANT, t, _indexed(p, self.indices))]
         if leader[0] is not None:
-            _leader_columns(self.rec, t, np.array(leader))
+            out.append((_leader_columns, t, np.array(leader)))
+        return out
 
 
 class ChannelPart(Part):
@@ -431,15 +460,17 @@ class ChannelPart(Part):
         self.stats = stats
         self.external = external or []  # vehicles no plant of the run records: real ones
 
-    def emit(self, t, p, gains, stats):
+    def sends(self, t, p, gains, stats):
+        out = []
         if self.external:  # where they were, as their own telemetry said
             p = np.asarray(p, dtype=np.float64)
-            _wide(self.rec, RAW_EXTERNAL, t, _indexed(p[:, self.external], self.external))
+            out.append((_wide, RAW_EXTERNAL, t, _indexed(p[:, self.external], self.external)))
         gains = np.asarray(gains, dtype=np.float64)
-        _wide(self.rec, RAW_GAINS, t, gains.reshape(len(t), -1))
+        out.append((_wide, RAW_GAINS, t, gains.reshape(len(t), -1)))
         rows = np.array(stats, dtype=np.float64)  # (T, N, statistics)
-        for k, key in enumerate(self.stats):
-            _wide(self.rec, f"{RAW_STATS}/{key}", t, rows[:, :, k])
+        out.extend((_wide, f"{RAW_STATS}/{key}", t, rows[:, :, k])
+                   for k, key in enumerate(self.stats))
+        return out
 
 
 RAW_GAINS, RAW_STATS = "channel/raw/gains", "channel/raw/stats"
@@ -489,9 +520,9 @@ class AgentPart(Part):
         super().__init__(path, recording_id, **kw)
         self.index = index
 
-    def emit(self, t, x, sigma, rho):
-        _wide(self.rec, f"{RAW_AGENT}/{self.index}", t,
-              np.column_stack([np.array(x, dtype=np.float64), sigma, rho]))
+    def sends(self, t, x, sigma, rho):
+        return [(_wide, f"{RAW_AGENT}/{self.index}", t,
+                 np.column_stack([np.array(x, dtype=np.float64), sigma, rho]))]
 
     def events(self, events: list[dict]) -> None:
         event_columns(self.rec, events)

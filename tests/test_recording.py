@@ -279,3 +279,36 @@ def test_a_group_of_agents_sends_one_recording_batch_a_wake_up(tmp_path):
         times, x3 = _series(columns, f"/vehicles/{i}/oscillator/x3", tmp_path)
         np.testing.assert_allclose(times / 1e9, [0.5])
         np.testing.assert_allclose(x3, [float(i)])
+
+
+def test_the_emulator_s_batch_goes_out_one_send_a_wake_up_and_whole(tmp_path):
+    """A batch of the emulator's part is a dozen sends (gains, one per link statistic),
+    each 0.3-0.5 ms whatever its rows; idle() sends one a call (chaoslink.recording.Part),
+    so none of its wake-ups carries them all. Rotation counts batches, not sends, and
+    every send of every batch is in a file."""
+    from rerun.chunk import RrdReader
+
+    from chaoslink.recording import RAW_GAINS, RAW_STATS, ChannelPart, _columns, _wide_series
+
+    stats = ("sent", "lost", "late")
+    part = ChannelPart(tmp_path / "medium.rrd", "rid-c", stats=stats, max_age=0.0, rotate=2)
+    rng = np.random.default_rng(3)
+    gains, rows = rng.random((3, 4, 4)), rng.integers(0, 9, size=(3, 4, 3))
+    sent = []
+    for k in range(3):
+        part.add(0.5 * k, np.zeros((4, 2)), gains[k], [tuple(r) for r in rows[k]])
+        sent.append([part.idle() for _ in range(6)])
+        assert not part.pending and not part.rows
+    assert sent == [[True] * 4 + [False] * 2] * 3  # the gains and 3 statistics
+    assert [p.name for p in part.files] == ["medium.rrd", "medium.1.rrd"]  # after 2 batches
+    part.close()
+    chunks = []
+    for path in part.files:
+        chunks.extend(RrdReader(str(path)).stream().to_chunks())
+    columns = _columns(chunks)
+    times, flat = _wide_series(columns, f"/{RAW_GAINS}")
+    np.testing.assert_allclose(times / 1e9, [0.0, 0.5, 1.0])
+    np.testing.assert_array_equal(flat, gains.reshape(3, -1))
+    for s, key in enumerate(stats):
+        _, values = _wide_series(columns, f"/{RAW_STATS}/{key}")
+        np.testing.assert_array_equal(values, rows[:, :, s])

@@ -43,15 +43,15 @@ from sitl.medium import STATS, LinkStats, stats_row
 class LayoutAgentPart(AgentPart):
     """The baseline: an agent's rows sent as the layout's entities, one send each."""
 
-    def emit(self, t, x, sigma, rho):
-        agent_columns(self.rec, self.index, t, np.array(x), np.array(sigma), np.array(rho))
+    def sends(self, t, x, sigma, rho):
+        return [(agent_columns, self.index, t, np.array(x), np.array(sigma), np.array(rho))]
 
 
 class LayoutPlantPart(PlantPart):
     """The baseline: the plant's rows sent as the layout's entities, one send each."""
 
-    def emit(self, t, p, leader):
-        plant_columns(self.rec, t, np.array(p, dtype=np.float64), None)
+    def sends(self, t, p, leader):
+        return [(plant_columns, t, np.array(p, dtype=np.float64), None)]
 
 
 def cpu() -> float:
