@@ -288,7 +288,13 @@ def test_the_emulator_s_batch_goes_out_one_send_a_wake_up_and_whole(tmp_path):
     every send of every batch is in a file."""
     from rerun.chunk import RrdReader
 
-    from chaoslink.recording import RAW_GAINS, RAW_STATS, ChannelPart, _columns, _wide_series
+    from chaoslink.recording import (
+        RAW_GAINS,
+        RAW_STATS,
+        ChannelPart,
+        _columns,
+        _wide_series,
+    )
 
     stats = ("sent", "lost", "late")
     part = ChannelPart(tmp_path / "medium.rrd", "rid-c", stats=stats, max_age=0.0, rotate=2)
