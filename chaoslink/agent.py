@@ -123,6 +123,7 @@ RETRY = 0.25  # s between repeats of an unanswered command or message
 ORIGIN_TOLERANCE = 0.5  # m: a vehicle's local origin this close to the site's is the site's
 LEAD = 1  # lockstep: periods the motion may run ahead of the chaos (module docstring)
 WINDOW = 64  # periods around ours an r may be stamped with (further: dropped, counted)
+TLOG_EVERY = 0.05  # s between writes of the tlog (Agent.idle)
 POSITION_LIMIT = 1e7  # m: a LOCAL_POSITION_NED further out is not a position
 SPEED_LIMIT = 1e4     # m/s
 COMPANION = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
@@ -247,6 +248,7 @@ class Agent:
         K.warm(self.setup, plant=False)
         self.detector = EventDetector(index, scenario.detector, scenario.record_interval)
         self.tlog = tlog
+        self.tlog_written = 0.0  # when the tlog was last written out (time.monotonic)
         self.part = part
         if part is not None:
             part.warm(0.0, self.x[0].copy(), 1.0, 0.0)
@@ -289,13 +291,19 @@ class Agent:
             out.extend(self._lockstep(now) if self.lockstep else self._realtime(now))
         return self._logged(out)
 
-    def idle(self, *, batch: bool = True) -> bool:
-        """Everything due is sent: write out the tlog (one write per wake-up, not one per
-        datagram: a killed agent loses nothing it has answered) and, if ``batch``, a batch
-        of the recording when one is due. True if a batch went out."""
-        if self.tlog is not None:
+    def idle(self, *, batch: bool = True, now: float | None = None) -> bool:
+        """Everything due is sent: write out the tlog if TLOG_EVERY s have passed, and if
+        ``batch``, a send of the recording when one is due. True if it sent one.
+
+        A killed agent so loses at most the last TLOG_EVERY s of its tlog (and a
+        wake-up). Written on every wake-up, a write per agent and wake-up was a tenth of
+        an agent process's CPU in real time at 100 Hz (a syscall each, 4-10 µs here, some
+        two wake-ups a period)."""
+        now = time.monotonic() if now is None else now
+        if self.tlog is not None and now - self.tlog_written >= TLOG_EVERY:
             self.tlog.flush()
-        return batch and self.part is not None and self.part.idle()
+            self.tlog_written = now
+        return batch and self.part is not None and self.part.idle(now)
 
     def on_timer(self, now: float):
         out = []
@@ -1071,14 +1079,14 @@ class AgentGroup:
         return out
 
     def idle(self) -> None:
-        """Every agent's tlog, and at most one send of the agents' recording batches per
-        wake-up. The agents of a group start together, so their batches fall due
-        together: sent in one go, 25 of them stalled the loop for 12-27 ms, over a period
-        at 100 Hz (a send costs 0.3-1 ms here, whatever its rows). One at a time, each
-        waits a few wake-ups at most (a group wakes several times a period)."""
-        sent = False
+        """Every agent's tlog (when due), and at most one send of the agents' recording
+        batches per wake-up. The agents of a group start together, so their batches fall
+        due together: sent in one go, 25 of them stalled the loop for 12-27 ms, over a
+        period at 100 Hz (a send costs 0.3-1 ms here, whatever its rows). One at a time,
+        each waits a few wake-ups at most (a group wakes several times a period)."""
+        sent, now = False, time.monotonic()
         for agent in self.agents.values():
-            sent = agent.idle(batch=not sent) or sent
+            sent = agent.idle(batch=not sent, now=now) or sent
 
 
 def _for_agent(template: str | None, index: int) -> str | None:

@@ -340,19 +340,20 @@ class Part:
         if len(self.rows) >= 4 * self.batch:  # no idle time at all: do not grow unbounded
             self.flush()
 
-    def due(self) -> bool:
+    def due(self, now: float | None = None) -> bool:
         """A send of a batch is left, or a full batch or rows older than ``max_age`` s
-        wait to be sent."""
+        wait to be sent (``now``: time.monotonic's, if the caller has it)."""
         return bool(self.pending) or len(self.rows) >= self.batch or \
-            (bool(self.rows) and time.monotonic() - self.oldest > self.max_age)
+            (bool(self.rows) and (time.monotonic() if now is None else now) - self.oldest
+             > self.max_age)
 
-    def idle(self) -> bool:
+    def idle(self, now: float | None = None) -> bool:
         """One send of a batch if one is :meth:`due` (between periods, off the critical
         path): a process killed outright loses at most ``max_age`` s and a few wake-ups.
         One send, not the batch's all: a send costs 0.3-0.5 ms of CPU here, whatever its
         rows, and the emulator's dozen in one go (3-4 ms at 40 vehicles) stood between
         its datagrams in and its answers out. True if it sent."""
-        if not self.pending and self.due():
+        if not self.pending and self.due(now):
             self._batch()
         if not self.pending:
             return False

@@ -318,3 +318,33 @@ def test_the_emulator_s_batch_goes_out_one_send_a_wake_up_and_whole(tmp_path):
     for s, key in enumerate(stats):
         _, values = _wide_series(columns, f"/{RAW_STATS}/{key}")
         np.testing.assert_array_equal(values, rows[:, :, s])
+
+
+def test_an_agent_writes_its_tlog_out_every_tlog_every_seconds(tmp_path):
+    """The tlog is written out on the first wake-up TLOG_EVERY s after the last write, not
+    on every one (a syscall per agent and wake-up was a tenth of an agent process's CPU
+    at 100 Hz): what a killed agent loses of it is bounded by that, and it is a readable
+    tlog at every write."""
+    from pymavlink import mavutil
+
+    from chaoslink.agent import TLOG_EVERY, Agent
+    from chaoslink.runs import load_scenario
+
+    scenario = load_scenario("static-five", {"coupling": "sampled", "exchange_period": 0.05})
+    path = tmp_path / "vehicle-0.tlog"
+    with open(path, "ab") as tlog:
+        agent = Agent(scenario, 0, tlog=tlog, lockstep=False)
+        heartbeat = ("vehicle", agent.vehicle_link.encode(
+            mavutil.mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3)), None)
+        sizes = []
+        for now in [100.0, 100.0 + TLOG_EVERY / 2, 100.0 + TLOG_EVERY * 1.01,
+                    100.0 + TLOG_EVERY * 1.5]:
+            agent._logged([heartbeat])
+            agent.idle(now=now)
+            sizes.append(path.stat().st_size)
+    record = 8 + len(heartbeat[1])
+    assert sizes == [record, record, 3 * record, 3 * record]
+    log = mavutil.mavlink_connection(str(path))
+    types = [log.recv_match().get_type() for _ in range(4)]
+    log.close()
+    assert types == ["HEARTBEAT"] * 4
