@@ -114,12 +114,18 @@ def test_replay_finds_the_same_answers_and_reports_a_changed_one(tmp_path):
 
 def test_the_parts_benchmark_prints_the_compact_parts_beside_a_send_per_signal():
     """tools/bench_parts.py: every part, the swarm's and its baseline's CPU per row (both
-    measured: the baseline writes the same rows as the layout's entities)."""
+    measured: the baseline writes the same rows as the layout's entities); then the
+    longest idle() wake-up, a group's batches and the emulator's sent one a wake-up (a
+    call per agent; the gains and one per link statistic), beside all in one call."""
+    from sitl.medium import STATS
+
     out = subprocess.run([sys.executable, str(TOOLS / "bench_parts.py"), "--sizes", "3",
-                          "--rows", "40", "--batch", "10", "--repeats", "1"],
+                          "--rows", "40", "--batch", "10", "--repeats", "1", "--group", "4"],
                          capture_output=True, text=True, timeout=300, check=False)
     assert out.returncode == 0, out.stderr[-2000:]
-    rows = {tuple(line.split()[:2]): line.split()[2:] for line in out.stdout.splitlines()[2:]}
+    tables = out.stdout.split("\n\n")
+    assert len(tables) == 3, out.stdout
+    rows = {tuple(line.split()[:2]): line.split()[2:] for line in tables[0].splitlines()[2:]}
     assert set(rows) == {("agent", "1"), ("plant", "3"), ("emulator", "3")}, out.stdout
     for key in (("agent", "1"), ("plant", "3")):
         base, ours, ratio = rows[key]
@@ -127,6 +133,15 @@ def test_the_parts_benchmark_prints_the_compact_parts_beside_a_send_per_signal()
         assert ratio.endswith("×") and \
             abs(float(ratio[:-1]) - float(base) / float(ours)) < 0.1 * float(ratio[:-1]) + 0.1
     assert float(rows[("emulator", "3")][-1]) > 0, out.stdout
+    wakeups = {" ".join(line.split()[:-3]): line.split()[-3:]
+               for line in tables[1].splitlines()[2:]}
+    assert wakeups.keys() == {"4 agents a process", "emulator, N = 3"}, out.stdout
+    assert wakeups["4 agents a process"][2] == "4", out.stdout
+    assert wakeups["emulator, N = 3"][2] == str(1 + len(STATS)), out.stdout
+    assert all(float(value) > 0 for base, ours, _ in wakeups.values()
+               for value in (base, ours)), out.stdout
+    base, ours, ratio = tables[2].splitlines()[-1].split()
+    assert float(base) > 0 and float(ours) > 0 and ratio.endswith("×"), out.stdout
 
 
 def test_footprint_says_what_is_wrong_with_its_input(tmp_path, monkeypatch):
@@ -182,3 +197,30 @@ def test_startup_races_runs_every_case_and_reports_a_stall(capsys):
     never = lambda bus, src, dst, data: (src[0], dst[0]) == ("plant", "medium")
     finished, same, _, asked = tool.run_case(never, "static-five", "ardupilot")
     assert (finished, same) == (False, False) and asked > tool.ONE_BY_ONE
+
+
+def test_the_phases_tool_times_every_process_s_loop_from_outside():
+    """tools/phases.py: a real-time ring of real processes, each loop timed phase by phase
+    by wrappers the forked children inherit: every process reports, the phases add up to
+    no more than the loop's CPU, and the emulator reads each vehicle's sample and
+    position once a period."""
+    count = 4
+    out = subprocess.run([sys.executable, str(TOOLS / "phases.py"), "--size", str(count),
+                          "--duration", "6"],  # (the worst wake-up: after 5 s)
+                         capture_output=True, text=True, timeout=300, check=False)
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = out.stdout.splitlines()
+    header = lines[2].split()
+    assert header[:3] == ["process", "all", "on_datagram"] and header[-1] == "worst"
+    rows = {}
+    for line in lines[3:]:
+        cells = line.replace("(", " ").replace(")", " ").split()
+        rows.setdefault(cells[0], []).append([float(c) for c in cells[1:]])
+    assert sorted((k, len(v)) for k, v in rows.items()) == \
+        [("AgentGroup", 2), ("Medium", 1), ("Plant", 1)], out.stdout
+    for kind, got in rows.items():
+        for cells in got:
+            total, phases, worst = cells[0], cells[1:-1:2], cells[-1]
+            assert 0 < sum(phases) <= total and worst > 0, (kind, out.stdout)
+    medium_calls = rows["Medium"][0][2]  # on_datagram's calls per period
+    assert medium_calls >= 2 * count, out.stdout
