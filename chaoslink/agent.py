@@ -296,9 +296,9 @@ class Agent:
         ``batch``, a send of the recording when one is due. True if it sent one.
 
         A killed agent so loses at most the last TLOG_EVERY s of its tlog (and a
-        wake-up). Written on every wake-up, a write per agent and wake-up was a tenth of
-        an agent process's CPU in real time at 100 Hz (a syscall each, 4-10 µs here, some
-        two wake-ups a period)."""
+        wake-up). Written on every wake-up, the tlogs cost a group of 25 agents 18 µs a
+        wake-up, 9 this way (in memory, ``tools/bench_parts.py``): about 1 % of an agent
+        process's CPU at 100 Hz (``tools/phases.py``)."""
         now = time.monotonic() if now is None else now
         if self.tlog is not None and now - self.tlog_written >= TLOG_EVERY:
             self.tlog.flush()
@@ -1081,9 +1081,11 @@ class AgentGroup:
     def idle(self) -> None:
         """Every agent's tlog (when due), and at most one send of the agents' recording
         batches per wake-up. The agents of a group start together, so their batches fall
-        due together: sent in one go, 25 of them stalled the loop for 12-27 ms, over a
-        period at 100 Hz (a send costs 0.3-1 ms here, whatever its rows). One at a time,
-        each waits a few wake-ups at most (a group wakes several times a period)."""
+        due together: sent in one go, they made the group's longest wake-ups, 12.6-14.2 ms
+        of CPU for 20 agents in a swarm of 40 at 100 Hz, more than a period; 5.8-8.3 ms
+        with one a wake-up (``tools/phases.py``; a send costs 0.3-1 ms here, whatever its
+        rows). One at a time, each waits a few wake-ups at most (a group wakes several
+        times a period)."""
         sent, now = False, time.monotonic()
         for agent in self.agents.values():
             sent = agent.idle(batch=not sent, now=now) or sent

@@ -350,9 +350,10 @@ class Part:
     def idle(self, now: float | None = None) -> bool:
         """One send of a batch if one is :meth:`due` (between periods, off the critical
         path): a process killed outright loses at most ``max_age`` s and a few wake-ups.
-        One send, not the batch's all: a send costs 0.3-0.5 ms of CPU here, whatever its
-        rows, and the emulator's dozen in one go (3-4 ms at 40 vehicles) stood between
-        its datagrams in and its answers out. True if it sent."""
+        One send, not the batch's all: a send costs 0.2-0.5 ms of CPU here, whatever its
+        rows, and the emulator's nine or more in one go stood between its datagrams in
+        and its answers out (0.7-0.8 ms in memory against 0.2, ``tools/bench_parts.py``;
+        more in a loaded swarm). True if it sent."""
         if not self.pending and self.due(now):
             self._batch()
         if not self.pending:

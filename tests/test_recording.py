@@ -322,9 +322,8 @@ def test_the_emulator_s_batch_goes_out_one_send_a_wake_up_and_whole(tmp_path):
 
 def test_an_agent_writes_its_tlog_out_every_tlog_every_seconds(tmp_path):
     """The tlog is written out on the first wake-up TLOG_EVERY s after the last write, not
-    on every one (a syscall per agent and wake-up was a tenth of an agent process's CPU
-    at 100 Hz): what a killed agent loses of it is bounded by that, and it is a readable
-    tlog at every write."""
+    on every one (a syscall per agent and wake-up): what a killed agent loses of it is
+    bounded by that, and it is a readable tlog at every write."""
     from pymavlink import mavutil
 
     from chaoslink.agent import TLOG_EVERY, Agent
