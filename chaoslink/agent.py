@@ -1052,10 +1052,16 @@ class AgentGroup:
 
     def __init__(self, agents: list[Agent]) -> None:
         self.agents = {agent.i: agent for agent in agents}
+        # the group's link names, made once (a wake-up handles dozens of datagrams)
+        self.tags = {agent.i: {link: f"{agent.i}:{link}" for link in ("vehicle", "medium")}
+                     for agent in agents}
+        self.routes = {tag: (self.agents[i], link) for i, tags in self.tags.items()
+                       for link, tag in tags.items()}
+        self.passives: dict[tuple[int, frozenset], frozenset[str]] = {}
 
-    @staticmethod
-    def _tagged(index: int, outgoing):
-        return [(f"{index}:{link}", data, peer) for link, data, peer in outgoing]
+    def _tagged(self, index: int, outgoing):
+        tags = self.tags[index]
+        return [(tags[link], data, peer) for link, data, peer in outgoing]
 
     def deadline(self) -> float:
         return min(agent.deadline() for agent in self.agents.values())
@@ -1064,18 +1070,26 @@ class AgentGroup:
         return all(agent.done() for agent in self.agents.values())
 
     def passive(self) -> frozenset[str]:
-        return frozenset(f"{agent.i}:{link}" for agent in self.agents.values()
-                         for link in agent.passive())
+        out: frozenset[str] = frozenset()
+        for agent in self.agents.values():
+            links = agent.passive()
+            if links:
+                key = (agent.i, links)
+                if key not in self.passives:
+                    self.passives[key] = frozenset(self.tags[agent.i][link] for link in links)
+                out |= self.passives[key]
+        return out
 
     def on_datagram(self, link: str, data: bytes, peer, now: float):
-        index, _, name = link.partition(":")
-        agent = self.agents[int(index)]
+        agent, name = self.routes[link]
         return self._tagged(agent.i, agent.on_datagram(name, data, peer, now))
 
     def on_timer(self, now: float):
         out = []
         for agent in self.agents.values():
-            out.extend(self._tagged(agent.i, agent.on_timer(now)))
+            sent = agent.on_timer(now)
+            if sent:
+                out.extend(self._tagged(agent.i, sent))
         return out
 
     def idle(self) -> None:
