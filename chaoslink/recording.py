@@ -306,7 +306,8 @@ class Part:
 
     ``add`` only buffers: the service calls :meth:`idle` when it has sent what it had
     to send (its timer), so building columns (milliseconds for a batch) never sits
-    between a datagram in and the answer out.
+    between a datagram in and the answer out; and each call sends at most one of a
+    batch's sends, so no wake-up carries a whole batch of a part with several.
 
     Every ``rotate`` batches the part goes on in a new file (``NAME.1.rrd``, …, as a
     restarted process's part): Rerun (0.41) keeps an index entry of every chunk of an
