@@ -234,6 +234,7 @@ class Agent:
         self.sent_at: dict[int, float] = {}   # real time: tick → when our sample left
         self.latency = array("f")             # s from our sample out to r back, per period
         self.missed = 0                       # periods whose r was not in when due
+        self.missed_ticks = array("l")        # which ones (tools/soak.py tells when)
         self.unheld = 0                       # of them, past HOLD_TIME: run without r
         self.hold_periods = ex.hold_periods(self.period)
         self.overruns = 0                     # periods computed later than one period late
@@ -900,6 +901,7 @@ class Agent:
         if k in self.signal:
             return self.signal[k]
         self.missed += 1
+        self.missed_ticks.append(k)
         if not self.signal:
             return (0.0, None)
         latest = max(self.signal)
@@ -913,7 +915,8 @@ class Agent:
         the safety limits acted."""
         lat = np.array(self.latency, dtype=np.float64)
         return {"periods": self.tick, "missed": self.missed, "unheld": self.unheld,
-                "overruns": self.overruns,
+                "overruns": self.overruns, "missed_ticks": self.missed_ticks.tolist(),
+                "clock_start": self.started_wall, "time_scale": self.time_scale,
                 "replies": len(lat), "latency_s": lat.round(7).tolist(),
                 "safety": dict(self.guard.counts) if self.guard is not None else {},
                 "holds": self.holds, "mode_losses": self.mode_losses,

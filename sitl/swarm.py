@@ -517,8 +517,34 @@ def _tail(path: Path, lines: int = 8) -> str:
 # --------------------------------------------------------------------------- the run directory
 
 
-def realtime_figures(agents: list[dict], channel: dict) -> dict:
-    """Latency agent → medium → agent over every period of every agent, and deadlines."""
+SPELL_GAP = 50      # periods: missed deadlines closer than this are one spell
+MAX_SPELLS = 100    # the summary keeps the spells with the most missed deadlines
+
+
+def missed_spells(agents: list[dict], period: float) -> tuple[list[dict], int]:
+    """Missed deadlines grouped into spells: missed periods of any agent less than
+    SPELL_GAP periods apart, each as its first and last swarm time, its count and the
+    agents that missed. One stall of the emulator (or of the machine) misses the same
+    periods of every agent; one agent's stall, its own alone. The MAX_SPELLS largest,
+    in time order, and how many there were."""
+    missed = sorted((k, i) for i, a in enumerate(agents) for k in a.get("missed_ticks", ()))
+    spells: list[dict] = []
+    for k, i in missed:
+        if spells and k - spells[-1]["last"] < SPELL_GAP:
+            spell = spells[-1]
+            spell["last"], spell["missed"] = k, spell["missed"] + 1
+            spell["agents"].add(i)
+        else:
+            spells.append({"first": k, "last": k, "missed": 1, "agents": {i}})
+    kept = sorted(sorted(spells, key=lambda s: -s["missed"])[:MAX_SPELLS],
+                  key=lambda s: s["first"])
+    return [{"t": round(s["first"] * period, 6), "until": round(s["last"] * period, 6),
+             "missed": s["missed"], "agents": sorted(s["agents"])} for s in kept], len(spells)
+
+
+def realtime_figures(agents: list[dict], channel: dict, period: float) -> dict:
+    """Latency agent → medium → agent over every period of every agent, and deadlines
+    (and when they were missed: :func:`missed_spells`)."""
     import numpy as np
 
     latency = np.concatenate([np.asarray(a["latency_s"], dtype=float) for a in agents]) \
@@ -531,6 +557,7 @@ def realtime_figures(agents: list[dict], channel: dict) -> dict:
             # of them, r missing for longer than exchange.HOLD_TIME: run without r
             "periods_without_r": sum(a.get("unheld", 0) for a in agents),
             "overruns": sum(a["overruns"] for a in agents),
+            **dict(zip(("missed_spells", "missed_spell_count"), missed_spells(agents, period))),
             "late_samples": channel.get("late_samples", 0),
             "held_periods": channel.get("held_periods", 0),
             "skipped_periods": channel.get("skipped_periods", 0)}
@@ -604,7 +631,8 @@ def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_
                                         "vehicle_reboots")}
         for a in agents]
     if options.realtime:
-        summary["swarm"]["realtime"] = realtime_figures(agents, channel)
+        summary["swarm"]["realtime"] = realtime_figures(agents, channel,
+                                                       summary["exchange_period"])
     (out / SUMMARY).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     if not options.keep_parts:
         shutil.rmtree(out / "parts", ignore_errors=True)

@@ -10,12 +10,24 @@ VmRSS) every ``--every`` s. Memory growth is the last sample against the one at
 the goal is <= 5 % for every process, and no missed deadline. Beside it, the size at
 half-time and the trend (least-squares slope of every sample from ``--settle`` on, MiB
 per hour) tell a step that stays from a rate that goes on.
+
+Beside the swarm, when rt-tests' ``cyclictest`` is installed (Debian: ``apt install
+rt-tests``), a probe of the machine itself: one thread at the normal policy, woken every
+``--probe-interval`` µs, which records every wake-up later than ``--probe-spike`` ms and
+when (``--laptop``: it leaves /dev/cpu_dma_latency alone). Each spell of missed
+deadlines (sitl.swarm.missed_spells) is then put beside the probe: a spell that a stall
+of the probe's overlaps is the machine's (its other guests, its hypervisor, or every
+core busy), not one process's own; a spell with none is ours to find. The agents' missed
+periods are read from their parts (``--keep-parts``) as wall-clock times.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -41,6 +53,84 @@ def rss_kib(pid: int) -> int | None:
     return None
 
 
+def probe_command(seconds: float, interval_us: int, spike_ms: float) -> list[str] | None:
+    """cyclictest for ``seconds``, one normal-policy thread, spikes over ``spike_ms``
+    listed with their CLOCK_MONOTONIC time (time.monotonic's clock); None if it is not
+    installed."""
+    binary = shutil.which("cyclictest")
+    if binary is None:
+        return None
+    return [binary, "-t", "1", "--policy=other", "-i", str(interval_us), "-D",
+            f"{max(1, round(seconds))}", "-q", "--laptop", f"--spike={round(spike_ms * 1e3)}",
+            "--spike-nodes=1000000"]
+
+
+def probe_stalls(stdout: str) -> list[tuple[float, float]]:
+    """The probe's late wake-ups as (time.monotonic s, lateness s), from cyclictest's
+    ``T: 0 Spike:   12345: TS:   678901234`` lines (µs)."""
+    stalls = []
+    for line in stdout.splitlines():
+        if "Spike:" in line and "TS:" in line:
+            late, ts = line.split("Spike:")[1].split(": TS:")
+            stalls.append((int(ts) * 1e-6, int(late) * 1e-6))
+    return stalls
+
+
+def spells_beside_stalls(spells: list[tuple[float, float]], stalls: list[tuple[float, float]],
+                         margin: float) -> list[bool]:
+    """For each spell of missed deadlines (first and last deadline, monotonic s): did a
+    stall of the probe (its wake-up due at ``ts - lateness``, late until ``ts``) overlap
+    it, ``margin`` s either side (a deadline is missed ``grace`` after a stall began)?"""
+    return [any(ts - late <= last + margin and ts >= first - margin for ts, late in stalls)
+            for first, last in spells]
+
+
+def wall_spells(parts: Path, period: float) -> list[tuple[float, float]]:
+    """The agents' missed deadlines, grouped as sitl.swarm.missed_spells groups them, as
+    (first, last) time.monotonic s: each agent's clock start plus its periods."""
+    from sitl.swarm import SPELL_GAP
+    walls = sorted(a["clock_start"] + k * period / a["time_scale"]
+                   for a in (json.loads(p.read_text()) for p in parts.glob("agent-*.json"))
+                   if a.get("clock_start") is not None for k in a.get("missed_ticks", ()))
+    spells: list[list[float]] = []
+    for wall in walls:
+        if spells and wall - spells[-1][1] < SPELL_GAP * period:
+            spells[-1][1] = wall
+        else:
+            spells.append([wall, wall])
+    return [(first, last) for first, last in spells]
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """A process's user + system CPU time so far (/proc/PID/stat), s."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def probe_lines(probe_cpu: float | None, stalls: list[tuple[float, float]],
+                spells: list[tuple[float, float]], grace: float, wall: float,
+                args) -> list[str]:
+    """The report's lines on the machine's stalls and the spells of missed deadlines."""
+    if probe_cpu is None:
+        return ["", "Machine stalls: not measured (cyclictest not installed: rt-tests)."]
+    late = sorted(lateness for _, lateness in stalls)
+    over = [x for x in late if x > grace]
+    lines = ["", (f"Machine stalls (cyclictest, one normal-policy thread woken every "
+                  f"{args.probe_interval} µs): {len(late)} wake-ups later than "
+                  f"{args.probe_spike:g} ms, {len(over)} later than the grace of "
+                  f"{grace * 1e3:g} ms" + (f", the longest {late[-1] * 1e3:.1f} ms" if late
+                                          else "") + f"; the probe took "
+                  f"{100 * probe_cpu / wall:.1f} % of a core.")]
+    beside = spells_beside_stalls(spells, [s for s in stalls if s[1] > grace], grace)
+    if spells:
+        lines.append(f"Spells of missed deadlines: {len(spells)}, of which {sum(beside)} "
+                     f"overlap a stall of the probe longer than the grace (the machine's).")
+    return lines
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--minutes", type=float, default=30.0)
@@ -49,15 +139,20 @@ def main() -> int:
     parser.add_argument("--settle", type=float, default=60.0)
     parser.add_argument("--base-port", type=int, default=25000)
     parser.add_argument("--report", type=Path, nargs="?", const=REPORT)
+    parser.add_argument("--probe-interval", type=int, default=1000, help="µs")
+    parser.add_argument("--probe-spike", type=float, default=5.0, help="ms")
     args = parser.parse_args()
     out = Path(tempfile.mkdtemp(prefix="soak-"))
     seconds = args.minutes * 60.0
     launcher = subprocess.Popen([sys.executable, "-m", "chaoslink.cli", "swarm", args.scenario,
                                  "--realtime", "--time-scale", "1", "--duration", f"{seconds:g}",
-                                 "--out", str(out), "--no-progress", "--base-port",
-                                 str(args.base_port)], stdout=subprocess.PIPE,
+                                 "--out", str(out), "--no-progress", "--keep-parts",
+                                 "--base-port", str(args.base_port)], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
     started = time.monotonic()
+    command = probe_command(seconds + 120.0, args.probe_interval, args.probe_spike)
+    probe = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                             text=True) if command else None
     samples: dict[str, list[tuple[float, int]]] = {}
     while launcher.poll() is None:
         now = time.monotonic() - started
@@ -67,6 +162,11 @@ def main() -> int:
                 samples.setdefault(part_name(pid) or "?", []).append((now, kib))
         time.sleep(args.every)
     _, stderr = launcher.communicate()
+    probe_out, probe_cpu = "", None
+    if probe is not None:
+        probe_cpu = cpu_seconds(probe.pid)
+        probe.send_signal(signal.SIGINT)  # cyclictest prints what it has and ends
+        probe_out = probe.communicate(timeout=30)[0]
     if launcher.returncode != 0:
         print(stderr[-3000:], file=sys.stderr)
         return 1
@@ -93,6 +193,10 @@ def main() -> int:
     lines += ["", (f"Deadlines: {rt['missed_deadlines']} missed of {rt['periods']} periods, "
               f"{rt['overruns']} overruns; latency p50 {rt['latency_ms_p50']} ms, p99 "
               f"{rt['latency_ms_p99']} ms, max {rt['latency_ms_max']} ms."),
+              *probe_lines(probe_cpu, probe_stalls(probe_out),
+                           wall_spells(out / "parts", summary["exchange_period"]),
+                           0.5 * summary["exchange_period"], time.monotonic() - started,
+                           args), "",
               (f"Goal (growth <= 5 % for every process, no missed deadline): **"
               f"{'met' if worst <= 0.05 and rt['missed_deadlines'] == 0 else 'not met'}**.")]
     print("\n".join(lines))
