@@ -1118,6 +1118,7 @@ def main(argv: list[str] | None = None) -> int:
     ``--id`` with its own ``--vehicle``)."""
     from .recording import AgentPart
     from .transport import (
+        Stalls,
         TransportError,
         add_signing_arguments,
         open_transport,
@@ -1172,6 +1173,7 @@ def main(argv: list[str] | None = None) -> int:
     scenario = load_scenario(args.scenario, json.loads(args.overrides))
     adapter = ADAPTERS[args.autopilot] if args.autopilot else None
     agents, files, transports = [], [], {}
+    stalls = Stalls() if args.realtime else None  # the process's: its first agent's stats
     try:
         for index, vehicle in zip(args.id, args.vehicle, strict=True):
             tlog_path = _for_agent(args.tlog, index)
@@ -1191,7 +1193,7 @@ def main(argv: list[str] | None = None) -> int:
         # datagrams waits for it to finish sending them (in real time, the r's of a
         # period leave together, and the agents' clocks start together on r_0)
         serve_process(AgentGroup(agents) if several else agents[0], transports, batch=True,
-                      stamps=args.realtime)
+                      stamps=args.realtime, stalls=stalls)
     except TransportError as exc:
         log.error("link lost: %s", exc)
         return 4
@@ -1209,10 +1211,13 @@ def main(argv: list[str] | None = None) -> int:
             f.close()
         for transport in transports.values():
             transport.close()
-        for agent in agents:
+        for n, agent in enumerate(agents):
             stats = _for_agent(args.stats, agent.i)
             if stats:
-                Path(stats).write_text(json.dumps(agent.stats()), encoding="utf-8")
+                figures = agent.stats()
+                if stalls is not None and n == 0:
+                    figures["stalls"] = {"agents": args.id, **stalls.figures()}
+                Path(stats).write_text(json.dumps(figures), encoding="utf-8")
     for agent in agents:
         if agent.report is not None:  # --dry-run: what each would have done
             print(json.dumps(agent.report, indent=2))

@@ -293,8 +293,32 @@ def _swarm(args: argparse.Namespace) -> int:
         print(f"gap        {gap['signal']}: no samples from t = {gap['from']:g} to "
               f"{gap['to']:g} ({'the emulator' if gap['signal'] == 'channel' else 'its agent'}"
               " was down)")
+    if "realtime" in channel:
+        _print_deadlines(channel["realtime"])
     print(f"wall time  {result.wall_time:.1f} s ({channel['clock']})")
     return 0
+
+
+def _print_deadlines(rt: dict) -> None:
+    """A real-time run's deadlines: how many were missed, when (the largest spell), and
+    which processes' loops stalled (summary.json's ``swarm.realtime``)."""
+    line = f"deadlines  {rt['missed_deadlines']} missed of {rt['periods']} periods"
+    if rt["latency_ms_p50"] is not None:
+        line += f", latency p50 {rt['latency_ms_p50']:g} ms, p99 {rt['latency_ms_p99']:g} ms"
+    if rt["missed_spells"]:
+        worst = max(rt["missed_spells"], key=lambda s: s["missed"])
+        line += (f"; {rt['missed_spell_count']} spell(s), the largest {worst['missed']} at "
+                 f"t = {worst['t']:g}–{worst['until']:g} (agents "
+                 f"{', '.join(map(str, worst['agents']))})")
+    print(line)
+    stalled = []
+    for name, figures in rt.get("stalls", {}).items():
+        for kind, what in (("late", "woke late"), ("long", "busy")):
+            if figures[kind]:
+                stalled.append(f"{name} {what} {figures[kind]}× (longest "
+                               f"{1e3 * figures[f'worst_{kind}_s']:.1f} ms)")
+    if stalled:
+        print(f"stalls     {'; '.join(stalled)} (loops over 5 ms late or long)")
 
 
 def _keygen(args: argparse.Namespace) -> int:

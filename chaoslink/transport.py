@@ -55,6 +55,7 @@ log = logging.getLogger(__name__)
 SO_TIMESTAMPNS = 35 if sys.platform == "linux" else None
 PEER_TIMEOUT = 30.0  # seconds a udpin peer stays a destination without sending
 PARENT_ENV = "CHAOSLINK_PARENT_PID"  # a launcher's pid: serve_process dies with it
+STALL = 0.005  # s: a loop's wake-up later or longer than this is a stall (Stalls)
 
 
 class TransportError(ChaoslinkError, OSError):
@@ -326,9 +327,40 @@ class Service(Protocol):
     def passive(self) -> frozenset[str]: ...  # optional: links that need not wake it (now)
 
 
+class Stalls:
+    """A real-time loop's stalls, as it sees them on its own clock: a wake-up ``late``,
+    more than ``threshold`` s after it was due (the time it asked to be woken at, or
+    when the first datagram that wakes it came, by the kernel's stamp, whichever was
+    first, but not before its previous wake-up's work ended): the process was not run,
+    the machine or another process had the cores; or ``long``, its work from waking to
+    waiting again taking more than that (its own code, or preempted, or blocked in a
+    call). A missed deadline beside one names the process that stalled.
+
+    Two clock reads a wake-up. The first ``keep`` of each kind are kept with their
+    time (the loop's clock: time.monotonic), every one is counted."""
+
+    def __init__(self, threshold: float = STALL, keep: int = 1000) -> None:
+        self.threshold, self.keep = threshold, keep
+        self.count = {"late": 0, "long": 0}
+        self.worst = {"late": 0.0, "long": 0.0}
+        self.kept: list[tuple[float, str, float]] = []  # (when it began, kind, s)
+
+    def note(self, kind: str, began: float, seconds: float) -> None:
+        self.count[kind] += 1
+        self.worst[kind] = max(self.worst[kind], seconds)
+        if self.count[kind] <= self.keep:
+            self.kept.append((round(began, 6), kind, round(seconds, 6)))
+
+    def figures(self) -> dict:
+        return {"threshold_s": self.threshold, "late": self.count["late"],
+                "long": self.count["long"], "worst_late_s": round(self.worst["late"], 6),
+                "worst_long_s": round(self.worst["long"], 6), "kept": self.kept}
+
+
 def serve(service: Service, transports: dict[str, Transport], *,
           clock: Callable[[], float] = time.monotonic,
-          stop: Callable[[], bool] = lambda: False, stamps: bool = False) -> None:
+          stop: Callable[[], bool] = lambda: False, stamps: bool = False,
+          stalls: Stalls | None = None) -> None:
     """Run ``service`` on ``transports`` until it is done or ``stop()`` says so.
 
     ``stamps`` (real time): each datagram is handed over at the time it came where the
@@ -336,7 +368,8 @@ def serve(service: Service, transports: dict[str, Transport], *,
     wake-up in the order they came. A datagram that came while the service was busy is
     so handed a time before the one its last timer call was: the time of each event,
     not of its handling. Without it (lockstep: the clock is the swarm's, not the wall's)
-    each datagram is handed over as it is read, and no link is passive."""
+    each datagram is handed over as it is read, and no link is passive. ``stalls``
+    counts the loop's late and long wake-ups (:class:`Stalls`)."""
     waking = selectors.DefaultSelector()   # the links that wake the loop
     quiet = selectors.DefaultSelector()    # passive ones, read on every wake-up
     for name, transport in transports.items():
@@ -353,20 +386,33 @@ def serve(service: Service, transports: dict[str, Transport], *,
                 if wanted != passive:
                     _move(transports, waking, quiet, passive - wanted, wanted - passive)
                     passive = wanted
-            wait = max(0.0, min(service.deadline() - clock(), 0.5))
+            asked = clock()
+            wait = max(0.0, min(service.deadline() - asked, 0.5))
             ready = waking.select(wait)
+            woke = clock()
+            due = asked + wait  # when the loop should have woken: its timer, or ...
+            if not ready and woke - due > STALL:
+                # woken late with nothing ready: a select interrupted (a stopped process
+                # continued) returns nothing once its timeout is past (PEP 475), whatever
+                # came meanwhile; read that now, not on the next wake-up
+                ready = waking.select(0)
             if passive:
                 ready += quiet.select(0)
             if ready and stamped:
-                _hand_over(service, transports, ready, stamped, clock())
+                came = _hand_over(service, transports, ready, stamped, woke, passive)
+                due = max(asked, min(due, came))  # ... a datagram that wakes it came
             else:
                 for key, _ in ready:
                     link = key.data
                     for data, peer in transports[link].read():
                         _send(transports, service.on_datagram(link, data, peer, clock()))
+            if stalls is not None and woke - due > stalls.threshold:
+                stalls.note("late", due, woke - due)
             _send(transports, service.on_timer(clock()))
             if idle is not None:
                 idle()
+            if stalls is not None and (spent := clock() - woke) > stalls.threshold:
+                stalls.note("long", woke, spent)
     finally:
         waking.close()
         quiet.close()
@@ -382,9 +428,11 @@ def _move(transports, waking, quiet, back: frozenset, away: frozenset) -> None:
         quiet.register(transports[name].fileno(), selectors.EVENT_READ, name)
 
 
-def _hand_over(service, transports, ready, stamped, now: float) -> None:
+def _hand_over(service, transports, ready, stamped, now: float,
+               passive: frozenset[str] = frozenset()) -> float:
     """Every datagram waiting on the ``ready`` links, to the service in the order they
-    came."""
+    came. Returns when the first of them on a link that wakes the loop (not
+    ``passive``) came (``now`` if none says)."""
     offset = time.time() - now  # the wall clock's lead on the service's, for the stamps
     came = []
     for key, _ in ready:
@@ -398,15 +446,16 @@ def _hand_over(service, transports, ready, stamped, now: float) -> None:
         came.sort(key=operator.itemgetter(0))
     for at, link, data, peer in came:
         _send(transports, service.on_datagram(link, data, peer, at))
+    return next((at for at, link, _, _ in came if link not in passive), now)
 
 
 def serve_process(service: Service, transports: dict[str, Transport], *,
                   on_wake: Callable[[], None] | None = None, batch: bool = False,
-                  stamps: bool = False) -> None:
+                  stamps: bool = False, stalls: Stalls | None = None) -> None:
     """:func:`serve` as a process's main loop: SIGTERM and SIGINT end it cleanly (the
     caller's ``finally`` closes its files), and the set-up's objects are frozen out of
     the garbage collector's way, so no long collection pauses a run. ``on_wake`` runs
-    on every wake-up (progress reports); ``stamps``: :func:`serve`'s (real time).
+    on every wake-up (progress reports); ``stamps`` and ``stalls``: :func:`serve`'s.
 
     ``batch``: the scheduler's batch policy (Linux SCHED_BATCH) for a process that need
     not preempt the one that woke it (an agent): woken by a datagram, it waits for the
@@ -430,7 +479,7 @@ def serve_process(service: Service, transports: dict[str, Transport], *,
             on_wake()
         return bool(stopping)
 
-    serve(service, transports, stop=stop, stamps=stamps)
+    serve(service, transports, stop=stop, stamps=stamps, stalls=stalls)
 
 
 def _batch_policy() -> None:

@@ -584,6 +584,7 @@ class Medium:
 def main(argv: list[str] | None = None) -> int:
     from chaoslink.recording import ChannelPart
     from chaoslink.transport import (
+        Stalls,
         UdpTransport,
         add_signing_arguments,
         open_transport,
@@ -637,6 +638,7 @@ def main(argv: list[str] | None = None) -> int:
     transports.update({f"vehicle-{i}": open_transport(v) for i, v in enumerate(vehicles)})
     started = time.monotonic()
     shown = [-1, 0.0]
+    stalls = Stalls() if args.realtime else None
 
     def progress() -> None:
         now = time.monotonic()
@@ -646,7 +648,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         serve_process(medium, transports, on_wake=progress if args.progress else None,
-                      stamps=args.realtime)
+                      stamps=args.realtime, stalls=stalls)
     except SimulationError as exc:
         log.error("%s", exc)
         return 5
@@ -655,8 +657,8 @@ def main(argv: list[str] | None = None) -> int:
             recorder.close()
         if args.stats:
             with open(args.stats, "w", encoding="utf-8") as handle:
-                json.dump({**medium.summary(), "wall_time": time.monotonic() - started}, handle,
-                          indent=2)
+                json.dump({**medium.summary(), "wall_time": time.monotonic() - started,
+                           **({"stalls": stalls.figures()} if stalls else {})}, handle, indent=2)
     return 0 if medium.finished else 3
 
 

@@ -542,6 +542,22 @@ def missed_spells(agents: list[dict], period: float) -> tuple[list[dict], int]:
              "missed": s["missed"], "agents": sorted(s["agents"])} for s in kept], len(spells)
 
 
+def process_stalls(agents: list[dict], channel: dict, *, kept: bool = False) -> dict:
+    """Each process's late and long wake-ups (chaoslink.transport.Stalls), by its name
+    (``medium``, ``agent 3``, ``agent 4-7``): their counts and the longest of each, and
+    (``kept``) the times of those kept, which the run's ``channel.json`` and (with
+    ``--keep-parts``) its ``parts/agent-<i>.json`` hold."""
+    named = [("medium", channel.get("stalls"))]
+    for a in agents:
+        if a.get("stalls"):  # a process's first agent has them
+            ids = a["stalls"]["agents"]
+            named.append((f"agent {ids[0]}" + (f"-{ids[-1]}" if len(ids) > 1 else ""),
+                          a["stalls"]))
+    dropped = ("agents",) if kept else ("kept", "agents")
+    return {name: {key: value for key, value in figures.items() if key not in dropped}
+            for name, figures in named if figures}
+
+
 def realtime_figures(agents: list[dict], channel: dict, period: float) -> dict:
     """Latency agent → medium → agent over every period of every agent, and deadlines
     (and when they were missed: :func:`missed_spells`)."""
@@ -558,6 +574,7 @@ def realtime_figures(agents: list[dict], channel: dict, period: float) -> dict:
             "periods_without_r": sum(a.get("unheld", 0) for a in agents),
             "overruns": sum(a["overruns"] for a in agents),
             **dict(zip(("missed_spells", "missed_spell_count"), missed_spells(agents, period))),
+            "stalls": process_stalls(agents, channel),
             "late_samples": channel.get("late_samples", 0),
             "held_periods": channel.get("held_periods", 0),
             "skipped_periods": channel.get("skipped_periods", 0)}

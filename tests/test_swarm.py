@@ -386,6 +386,49 @@ def test_realtime_swarm_follows_the_wall_clock_and_reports_its_deadlines(tmp_pat
     assert np.all(np.abs(samples.sigma[-1] - 32.0) < 0.5 * 32.0)
 
 
+def test_a_stalled_emulator_is_one_spell_of_missed_deadlines_of_every_agent(tmp_path):
+    """The emulator stopped (SIGSTOP) for 0.6 s mid-flight, 24 periods at 40 Hz: every
+    agent misses those periods, and the summary says when, as one spell naming all five,
+    and which process stalled; the run goes on to its end."""
+    process = subprocess.Popen([*CLI, "swarm", "static-five", "--realtime", "--time-scale",
+                                "2", "--duration", "30", "--exchange-period", "0.05",
+                                "--base-port", str(next(PORTS)), "--out", str(tmp_path),
+                                "--no-progress"], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        tlog = tmp_path / "vehicle-4.tlog"
+        while not (tlog.exists() and tlog.stat().st_size > 20_000):
+            assert time.monotonic() < deadline and process.poll() is None, "did not start"
+            time.sleep(0.2)
+        time.sleep(1.0)  # flying
+        medium = next(k for k in children(process.pid) if part_name(k) == "medium")
+        os.kill(medium, signal.SIGSTOP)
+        time.sleep(0.6)
+        os.kill(medium, signal.SIGCONT)
+        stdout, stderr = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+    assert process.returncode == 0, stderr[-3000:]
+    rt = json.loads((tmp_path / "summary.json").read_text())["swarm"]["realtime"]
+    stall = max(rt["missed_spells"], key=lambda s: s["missed"])
+    assert stall["agents"] == [0, 1, 2, 3, 4]
+    assert 5 * 10 <= stall["missed"] <= rt["missed_deadlines"]
+    assert 0 < stall["t"] < stall["until"] < 30 and stall["until"] - stall["t"] < 5
+    assert rt["missed_spell_count"] >= 1
+    assert sum(s["missed"] for s in rt["missed_spells"]) <= rt["missed_deadlines"]
+    # and the emulator's loop saw its own stall: woken 0.6 s late, or busy 0.6 s
+    medium = rt["stalls"]["medium"]
+    assert max(medium["worst_late_s"], medium["worst_long_s"]) >= 0.5, rt["stalls"]
+    assert set(rt["stalls"]) == {"medium", *(f"agent {i}" for i in range(5))}
+    # and the launcher says so
+    assert f"deadlines  {rt['missed_deadlines']} missed of {rt['periods']} periods" in stdout
+    assert "(agents 0, 1, 2, 3, 4)" in stdout and "stalls     " in stdout
+    assert "medium woke late" in stdout or "medium busy" in stdout
+
+
 def test_children_do_not_outlive_a_killed_launcher(tmp_path):
     """SIGKILL leaves the launcher no chance to clean up: PR_SET_PDEATHSIG does it."""
     process, kids = _start(tmp_path)
@@ -456,3 +499,21 @@ def test_a_hybrid_swarm_flies_sitl_and_external_vehicles_on_one_channel(tmp_path
     lost = [e for e in s["events"] if e["kind"] == "lost" and 80.0 <= e["t"] <= 115.0]
     assert len({e["agent"] for e in lost}) >= 4, s["events"]
     assert s["event_recall"] >= 0.8 and s["event_precision"] >= 0.8
+
+
+def test_missed_deadlines_are_grouped_into_spells_of_which_the_summary_keeps_the_largest(
+        monkeypatch):
+    """One stall of the emulator misses the same periods of every agent: one spell naming
+    them all; periods SPELL_GAP or more apart are spells of their own; past MAX_SPELLS,
+    the largest are kept, in time order, and the count says how many there were."""
+    agents = [{"missed_ticks": [100, 101, 102, 400]}, {"missed_ticks": [101, 102]},
+              {"missed_ticks": [100 + sw.SPELL_GAP + 2]}, {}]
+    spells, count = sw.missed_spells(agents, 0.02)
+    assert count == 3
+    assert spells == [{"t": 2.0, "until": 2.04, "missed": 5, "agents": [0, 1]},
+                      {"t": 3.04, "until": 3.04, "missed": 1, "agents": [2]},
+                      {"t": 8.0, "until": 8.0, "missed": 1, "agents": [0]}]
+    monkeypatch.setattr(sw, "MAX_SPELLS", 2)
+    kept, count = sw.missed_spells(agents, 0.02)
+    assert count == 3 and [s["missed"] for s in kept] == [5, 1] and kept[0]["t"] == 2.0
+    assert sw.missed_spells([{}, {}], 0.02) == ([], 0)

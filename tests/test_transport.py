@@ -214,12 +214,12 @@ class _Kept:
         return self.quiet
 
 
-def _serving(service, links: list[str]):
+def _serving(service, links: list[str], **kw):
     from chaoslink.transport import serve
 
     transports = {name: UdpTransport(parse("udpin:127.0.0.1:0")) for name in links}
     thread = threading.Thread(target=serve, args=(service, transports),
-                              kwargs={"stamps": True}, daemon=True)
+                              kwargs={"stamps": True, **kw}, daemon=True)
     thread.start()
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 
@@ -292,5 +292,39 @@ def test_a_passive_link_never_wakes_the_loop_and_is_read_first_in_the_order_thin
         _, data, now, handed = service.got[4]
         assert data == b"alone" and abs(now - alone) < 0.02
         assert handed >= due - 0.002 and service.timers > timers
+    finally:
+        stop()
+
+
+def test_the_loop_counts_a_wake_up_later_than_it_asked_for_and_one_that_took_long():
+    """A late wake-up (here the loop's clock jumps 0.1 s while it waits for its timer: as
+    it reads when the process was not run) and a long one (a datagram that keeps the
+    service busy 0.2 s), each counted with when and how long; the quick ones not."""
+    from chaoslink.transport import Stalls
+
+    stalls, shift = Stalls(threshold=0.05), [0.0]
+    service = _Kept()
+    send, wait_for, stop = _serving(service, ["a"], stalls=stalls,
+                                    clock=lambda: time.monotonic() + shift[0])
+    try:
+        send("a", b"warm")
+        wait_for(1)
+        time.sleep(0.05)  # waiting for its timer, up to 0.3 s away
+        timers, jumped = service.timers, time.monotonic()
+        shift[0] = 0.1
+        while service.timers == timers:
+            time.sleep(0.005)
+        assert stalls.count == {"late": 1, "long": 0}, stalls.figures()
+        (began, kind, late), = stalls.kept
+        assert kind == "late" and 0.1 <= late < 0.2 and jumped - 0.3 < began < jumped + 0.4
+        before = time.monotonic()
+        send("a", b"busy")
+        wait_for(2)
+        time.sleep(0.25)
+        assert stalls.count == {"late": 1, "long": 1}, stalls.figures()
+        began, kind, spent = stalls.kept[1]
+        assert kind == "long" and 0.2 <= spent < 0.3 and before < began - 0.1 < before + 0.1
+        figures = stalls.figures()
+        assert figures["worst_long_s"] == spent and figures["worst_late_s"] == late
     finally:
         stop()
