@@ -224,3 +224,60 @@ def test_the_phases_tool_times_every_process_s_loop_from_outside():
             assert 0 < sum(phases) <= total and worst > 0, (kind, out.stdout)
     medium_calls = rows["Medium"][0][2]  # on_datagram's calls per period
     assert medium_calls >= 2 * count, out.stdout
+
+
+def test_the_soak_puts_each_spell_of_missed_deadlines_beside_the_stalls_that_overlap_it(
+        tmp_path):
+    """Agents' missed periods as wall-clock spells (their clock start plus their
+    periods); the probe's late wake-ups and the processes' own stalls read back; and
+    each spell matched only with the stalls that overlap it."""
+    import json
+
+    soak = _tool("soak")
+    parts = tmp_path / "parts"
+    parts.mkdir()
+    # two agents miss the same two periods (one stall of the emulator), one of them a
+    # lone period 1 000 periods later; the third agent misses none. Agents 1 and 2 are
+    # one process, whose stalls its first agent's file holds
+    for i, (ticks, stalls) in enumerate([([500, 501, 1500], [[114.99, "long", 0.02]]),
+                                         ([500, 501], [[300.0, "late", 0.5]]), ([], None)]):
+        (parts / f"agent-{i}.json").write_text(json.dumps(
+            {"clock_start": 100.0, "time_scale": 2.0, "missed_ticks": ticks,
+             **({"stalls": {"agents": [i] if i == 0 else [1, 2], "kept": stalls}}
+                if stalls else {})}))
+    (tmp_path / "channel.json").write_text(json.dumps(
+        {"stalls": {"kept": [[104.98, "late", 0.035]]}}))
+    spells = soak.wall_spells(parts, 0.02)
+    assert [(s["first"], s["last"], s["missed"], s["agents"]) for s in spells] == \
+        [(105.0, 105.01, 4, [0, 1]), (115.0, 115.0, 1, [0])]
+    processes = soak.process_stalls(tmp_path)
+    assert processes == {"medium late": [(104.98, 0.035)], "agent 0 long": [(114.99, 0.02)],
+                         "agent 1-2 late": [(300.0, 0.5)]}
+    machine = soak.probe_stalls("# /dev/cpu_dma_latency set to 0us\n"
+                                "T: 0 Spike:   40500: TS:  105020000\n"
+                                "T: 0 Spike:    6000: TS:  200000000\nspikes = 2\n")
+    assert machine == [(104.9795, 0.0405), (199.994, 0.006)]
+    # the first spell lies inside the probe's 40.5 ms and the emulator's 35 ms stalls;
+    # the second beside agent 0's own; agent 1-2's came long after both
+    first, second = spells
+    assert soak.beside(first["first"], first["last"], machine, 0.02, 0.01) == 0.0405
+    assert soak.beside(second["first"], second["last"], machine, 0.02, 0.01) == 0.0
+    assert [soak.beside(second["first"], second["last"], found, 0.02, 0.01)
+            for found in processes.values()] == [0.0, 0.02, 0.0]
+    assert soak.beside(first["first"], first["last"], processes["medium late"], 0.02,
+                       0.01) == 0.035
+
+
+@pytest.mark.skipif(shutil.which("cyclictest") is None, reason="rt-tests not installed")
+def test_the_soak_s_probe_times_the_machine_s_wake_ups_on_time_monotonic_s_clock():
+    """The probe's spikes carry CLOCK_MONOTONIC times, which the agents' deadlines are
+    on: every wake-up (a spike threshold of 1 µs) falls inside the probe's run."""
+    soak = _tool("soak")
+    command = soak.probe_command(1.0, 1000, 0.001)  # 1 µs: (0 turns the list off)
+    before = time.monotonic()
+    out = subprocess.run(command, capture_output=True, text=True, timeout=30,
+                         check=True).stdout
+    after = time.monotonic()
+    stalls = soak.probe_stalls(out)
+    assert 500 <= len(stalls) <= 1001, out[-500:]
+    assert all(before < ts < after and 0 <= late < 1.0 for ts, late in stalls)

@@ -15,10 +15,13 @@ Beside the swarm, when rt-tests' ``cyclictest`` is installed (Debian: ``apt inst
 rt-tests``), a probe of the machine itself: one thread at the normal policy, woken every
 ``--probe-interval`` µs, which records every wake-up later than ``--probe-spike`` ms and
 when (``--laptop``: it leaves /dev/cpu_dma_latency alone). Each spell of missed
-deadlines (sitl.swarm.missed_spells) is then put beside the probe: a spell that a stall
-of the probe's overlaps is the machine's (its other guests, its hypervisor, or every
-core busy), not one process's own; a spell with none is ours to find. The agents' missed
-periods are read from their parts (``--keep-parts``) as wall-clock times.
+deadlines (sitl.swarm.missed_spells) is then put beside the probe's stalls and the
+processes' own (chaoslink.transport.Stalls: a wake-up of the emulator's or an agent's loop
+more than 5 ms late, or more than 5 ms long): a spell that a stall of the probe's
+overlaps is the machine's (its other guests, its hypervisor, or every core busy); one
+beside a process's long wake-up alone is that process's code to look at. The agents'
+missed periods and stalls are read from their parts (``--keep-parts``), the emulator's
+from ``channel.json``, as wall-clock times.
 """
 
 from __future__ import annotations
@@ -66,39 +69,54 @@ def probe_command(seconds: float, interval_us: int, spike_ms: float) -> list[str
 
 
 def probe_stalls(stdout: str) -> list[tuple[float, float]]:
-    """The probe's late wake-ups as (time.monotonic s, lateness s), from cyclictest's
-    ``T: 0 Spike:   12345: TS:   678901234`` lines (µs)."""
+    """The probe's late wake-ups as (when it was due, time.monotonic s; how late, s),
+    from cyclictest's ``T: 0 Spike:   12345: TS:   678901234`` lines (µs; TS is when it
+    woke)."""
     stalls = []
     for line in stdout.splitlines():
         if "Spike:" in line and "TS:" in line:
             late, ts = line.split("Spike:")[1].split(": TS:")
-            stalls.append((int(ts) * 1e-6, int(late) * 1e-6))
+            stalls.append((round((int(ts) - int(late)) * 1e-6, 6), int(late) * 1e-6))
     return stalls
 
 
-def spells_beside_stalls(spells: list[tuple[float, float]], stalls: list[tuple[float, float]],
-                         margin: float) -> list[bool]:
-    """For each spell of missed deadlines (first and last deadline, monotonic s): did a
-    stall of the probe (its wake-up due at ``ts - lateness``, late until ``ts``) overlap
-    it, ``margin`` s either side (a deadline is missed ``grace`` after a stall began)?"""
-    return [any(ts - late <= last + margin and ts >= first - margin for ts, late in stalls)
-            for first, last in spells]
+def process_stalls(out: Path) -> dict[str, list[tuple[float, float]]]:
+    """Each process's late and long wake-ups (chaoslink.transport.Stalls, the ones it
+    kept) as (began, s), by process and kind (``medium late``, ``agent 2 long``), from
+    the run's ``channel.json`` and its agents' parts."""
+    from sitl.swarm import process_stalls as by_process
+    channel = json.loads((out / "channel.json").read_text())
+    agents = [json.loads(p.read_text()) for p in sorted((out / "parts").glob("agent-*.json"))]
+    found: dict[str, list[tuple[float, float]]] = {}
+    for name, figures in by_process(agents, channel, kept=True).items():
+        for began, kind, seconds in figures["kept"]:
+            found.setdefault(f"{name} {kind}", []).append((began, seconds))
+    return found
 
 
-def wall_spells(parts: Path, period: float) -> list[tuple[float, float]]:
-    """The agents' missed deadlines, grouped as sitl.swarm.missed_spells groups them, as
-    (first, last) time.monotonic s: each agent's clock start plus its periods."""
-    from sitl.swarm import SPELL_GAP
-    walls = sorted(a["clock_start"] + k * period / a["time_scale"]
-                   for a in (json.loads(p.read_text()) for p in parts.glob("agent-*.json"))
-                   if a.get("clock_start") is not None for k in a.get("missed_ticks", ()))
-    spells: list[list[float]] = []
-    for wall in walls:
-        if spells and wall - spells[-1][1] < SPELL_GAP * period:
-            spells[-1][1] = wall
-        else:
-            spells.append([wall, wall])
-    return [(first, last) for first, last in spells]
+def beside(first: float, last: float, stalls: list[tuple[float, float]], before: float,
+           after: float) -> float:
+    """The longest of ``stalls`` (began, s) that overlaps [first - before, last + after],
+    0 if none: a deadline is missed by a stall of up to a period before it (the sample
+    it answers left then) and up to the grace after it."""
+    return max((s for began, s in stalls if began <= last + after and
+                began + s >= first - before), default=0.0)
+
+
+def wall_spells(parts: Path, period: float) -> list[dict]:
+    """The spells of the agents' missed deadlines (sitl.swarm.missed_spells, the largest
+    MAX_SPELLS of them), each with its first and last deadline as time.monotonic s
+    (``first``, ``last``): the swarm's clock start (every agent's, restarted ones too)
+    plus the spell's swarm time."""
+    from sitl.swarm import missed_spells
+    agents = [json.loads(p.read_text()) for p in sorted(parts.glob("agent-*.json"))]
+    starts = [(a["clock_start"], a["time_scale"]) for a in agents
+              if a.get("clock_start") is not None]
+    if not starts:
+        return []
+    start, scale = min(starts)
+    return [{**s, "first": start + s["t"] / scale, "last": start + s["until"] / scale}
+            for s in missed_spells(agents, period)[0]]
 
 
 def cpu_seconds(pid: int) -> float | None:
@@ -110,24 +128,42 @@ def cpu_seconds(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def probe_lines(probe_cpu: float | None, stalls: list[tuple[float, float]],
-                spells: list[tuple[float, float]], grace: float, wall: float,
-                args) -> list[str]:
-    """The report's lines on the machine's stalls and the spells of missed deadlines."""
+def stall_lines(probe_cpu: float | None, machine: list[tuple[float, float]],
+                processes: dict[str, list[tuple[float, float]]], spells: list[dict],
+                period: float, wall: float, args) -> list[str]:
+    """The report's lines on the stalls of the machine and of the processes, and on
+    each spell of missed deadlines the stalls beside it (the 20 largest spells)."""
+    grace = 0.5 * period
     if probe_cpu is None:
-        return ["", "Machine stalls: not measured (cyclictest not installed: rt-tests)."]
-    late = sorted(lateness for _, lateness in stalls)
-    over = [x for x in late if x > grace]
-    lines = ["", (f"Machine stalls (cyclictest, one normal-policy thread woken every "
-                  f"{args.probe_interval} µs): {len(late)} wake-ups later than "
-                  f"{args.probe_spike:g} ms, {len(over)} later than the grace of "
-                  f"{grace * 1e3:g} ms" + (f", the longest {late[-1] * 1e3:.1f} ms" if late
-                                          else "") + f"; the probe took "
-                  f"{100 * probe_cpu / wall:.1f} % of a core.")]
-    beside = spells_beside_stalls(spells, [s for s in stalls if s[1] > grace], grace)
-    if spells:
-        lines.append(f"Spells of missed deadlines: {len(spells)}, of which {sum(beside)} "
-                     f"overlap a stall of the probe longer than the grace (the machine's).")
+        lines = ["", "Machine stalls: not measured (cyclictest not installed: rt-tests)."]
+    else:
+        late = sorted(s for _, s in machine)
+        lines = ["", (f"Machine stalls (cyclictest, one normal-policy thread woken every "
+                      f"{args.probe_interval} µs): {len(late)} wake-ups later than "
+                      f"{args.probe_spike:g} ms, {sum(x > grace for x in late)} later than "
+                      f"the grace of {grace * 1e3:g} ms"
+                      + (f", the longest {late[-1] * 1e3:.1f} ms" if late else "")
+                      + f"; the probe took {100 * probe_cpu / wall:.1f} % of a core.")]
+    lines.append("Processes' stalls (wake-ups more than 5 ms late or long): " + (", ".join(
+        f"{name} {len(found)} (longest {1e3 * max(s for _, s in found):.1f} ms)"
+        for name, found in sorted(processes.items())) or "none") + ".")
+    if not spells:
+        return lines
+    shown = sorted(sorted(spells, key=lambda s: -s["missed"])[:20], key=lambda s: s["first"])
+    lines += ["", f"Spells of missed deadlines: {len(spells)} ({len(shown)} largest below).",
+              "", "| at (swarm time) | missed | agents | the machine's probe | processes |",
+              "|---|---|---|---|---|"]
+    for spell in shown:
+        probe = beside(spell["first"], spell["last"], machine, period, grace)
+        named = {name: beside(spell["first"], spell["last"], found, period, grace)
+                 for name, found in processes.items()}
+        lines.append(
+            f"| {spell['t']:g}–{spell['until']:g} | {spell['missed']} | "
+            f"{','.join(map(str, spell['agents']))} | "
+            + (("late %.1f ms" % (1e3 * probe) if probe else "none")
+               if probe_cpu is not None else "not run") + " | "
+            + (", ".join(f"{n} {1e3 * s:.1f} ms" for n, s in sorted(named.items()) if s)
+               or "none") + " |")
     return lines
 
 
@@ -193,10 +229,10 @@ def main() -> int:
     lines += ["", (f"Deadlines: {rt['missed_deadlines']} missed of {rt['periods']} periods, "
               f"{rt['overruns']} overruns; latency p50 {rt['latency_ms_p50']} ms, p99 "
               f"{rt['latency_ms_p99']} ms, max {rt['latency_ms_max']} ms."),
-              *probe_lines(probe_cpu, probe_stalls(probe_out),
+              *stall_lines(probe_cpu, probe_stalls(probe_out), process_stalls(out),
                            wall_spells(out / "parts", summary["exchange_period"]),
-                           0.5 * summary["exchange_period"], time.monotonic() - started,
-                           args), "",
+                           summary["exchange_period"], time.monotonic() - started, args),
+              "",
               (f"Goal (growth <= 5 % for every process, no missed deadline): **"
               f"{'met' if worst <= 0.05 and rt['missed_deadlines'] == 0 else 'not met'}**.")]
     print("\n".join(lines))
