@@ -87,6 +87,21 @@ def test_load_tool_s_limit_table_runs_on_the_benchmark_s_limit():
     assert "Pack + decode:" in out.stdout
 
 
+def test_load_tool_runs_a_size_in_real_time_and_names_each_process_s_stalls():
+    """tools/load.py on the smallest ring (2 vehicles, one agent process each, 4 s at
+    100 Hz): its row, and a line of stalls naming the emulator and both agent processes
+    (read from the run's summary: a change of its shape must not break the tool)."""
+    out = subprocess.run([sys.executable, str(TOOLS / "load.py"), "--sizes", "2",
+                          "--duration", "4", "--per-process", "1"],
+                         capture_output=True, text=True, timeout=300, check=False)
+    assert out.returncode == 0, out.stderr[-2000:]
+    row = next(line for line in out.stdout.splitlines() if line.startswith("| 2 | 1 |"))
+    missed, periods = (int(x) for x in row.split("|")[6].strip().split("/"))
+    assert periods >= 2 * 300 and 0 <= missed <= periods, row
+    note = next(line for line in out.stdout.splitlines() if line.startswith("- N = 2: "))
+    assert all(f"{name} late " in note for name in ("medium", "agent 0", "agent 1")), note
+
+
 def test_replay_finds_the_same_answers_and_reports_a_changed_one(tmp_path):
     """tools/replay.py: a recorded run replayed on the same code answers byte for byte as
     recorded (lockstep is deterministic); one recorded datagram changed by one bit is

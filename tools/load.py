@@ -66,7 +66,7 @@ def main() -> int:
              ("| N | agents/process | p50 ms | p99 ms | max ms | missed | overruns | "
              "real time |"), "|---|---|---|---|---|---|---|---|"]
     print("\n".join(lines), flush=True)
-    largest = None
+    largest, stalls = None, []
     for count in args.sizes:
         per = _per_process(args, count)
         run = bench_swarm.swarm_rate(bench_swarm.ring_scenario(count, work), 0, 24000,
@@ -80,11 +80,15 @@ def main() -> int:
                 f"{rt['overruns']} | {'yes' if ok else 'no'} |")
         lines.append(line)
         print(line, flush=True)
+        stalls.append(stall_note(count, rt.get("stalls", {})))
         if not ok:
             break
         largest = count
     verdict = (f"Largest N in real time at {args.rate} Hz: **{largest}** (goal: 50)"
                if largest is not None else f"No size ran in real time at {args.rate} Hz")
+    lines += ["", ("Stalls (loops' wake-ups over 5 ms late or long, chaoslink.transport."
+                   "Stalls; count and longest, ms):"), "", *(f"- {note}" for note in stalls)]
+    print("\n".join(lines[-len(stalls) - 3:]))
     print(verdict)
     if args.report is not None:
         write_section(args.report, "load", "\n".join([
@@ -92,6 +96,13 @@ def main() -> int:
             (f"Command: `python tools/load.py --rate {args.rate} --duration {args.duration:g} "
             f"--sizes {' '.join(map(str, args.sizes))} --report`"), "", *lines, "", verdict]))
     return 0
+
+
+def stall_note(count: int, stalls: dict) -> str:
+    """One size's stalls per process: ``N = 40: medium late 3 (6.1), long 0; ...``."""
+    return f"N = {count}: " + "; ".join(
+        f"{name} late {f['late']} ({1e3 * f['worst_late_s']:.1f}), long {f['long']} "
+        f"({1e3 * f['worst_long_s']:.1f})" for name, f in stalls.items())
 
 
 def codec_costs(repeat: int = 20000) -> list[tuple[str, float, float]]:
