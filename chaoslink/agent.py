@@ -299,9 +299,14 @@ class Agent:
         A killed agent so loses at most the last TLOG_EVERY s of its tlog (and a
         wake-up). Written on every wake-up, the tlogs cost a group of 25 agents 18 µs a
         wake-up, 9 this way (in memory, ``tools/bench_parts.py``): about 1 % of an agent
-        process's CPU at 100 Hz (``tools/phases.py``)."""
+        process's CPU at 100 Hz (``tools/phases.py``). It is also written whenever the
+        recording takes its rows, so the tlog is never behind the recording: a lockstep
+        run goes through many periods in TLOG_EVERY s, and a kill between the two left
+        the recording rows newer than anything in the tlog."""
         now = time.monotonic() if now is None else now
-        if self.tlog is not None and now - self.tlog_written >= TLOG_EVERY:
+        batching = batch and self.part is not None and not self.part.pending \
+            and self.part.due(now)
+        if self.tlog is not None and (batching or now - self.tlog_written >= TLOG_EVERY):
             self.tlog.flush()
             self.tlog_written = now
         return batch and self.part is not None and self.part.idle(now)

@@ -347,3 +347,41 @@ def test_an_agent_writes_its_tlog_out_every_tlog_every_seconds(tmp_path):
     types = [log.recv_match().get_type() for _ in range(4)]
     log.close()
     assert types == ["HEARTBEAT"] * 4
+
+
+def test_an_agent_s_tlog_is_written_out_when_its_recording_takes_its_rows(tmp_path):
+    """The tlog is never behind the recording: when the agent's part takes its rows for a
+    send, the tlog is written out too, even within TLOG_EVERY s of the last write. (A
+    lockstep run goes through many periods in TLOG_EVERY s: an agent killed between its
+    recording's batch and its next tlog write left rows in the recording newer than
+    anything in its tlog.)"""
+    import time
+
+    from pymavlink import mavutil
+
+    from chaoslink.agent import TLOG_EVERY, Agent
+    from chaoslink.recording import AgentPart
+    from chaoslink.runs import load_scenario
+
+    scenario = load_scenario("static-five", {"coupling": "sampled", "exchange_period": 0.05})
+    path = tmp_path / "vehicle-0.tlog"
+    part = AgentPart(tmp_path / "agent-0.rrd", "rid-t", 0, max_age=0.0)
+    with open(path, "ab") as tlog:
+        agent = Agent(scenario, 0, tlog=tlog, part=part, lockstep=False)
+        heartbeat = ("vehicle", agent.vehicle_link.encode(
+            mavutil.mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3)), None)
+        start = time.monotonic()  # the part's rows are aged on this clock
+        agent._logged([heartbeat])
+        agent.idle(now=start)  # written out: TLOG_EVERY s since the start
+        sizes = [path.stat().st_size]
+        agent._logged([heartbeat])
+        agent.idle(now=start + TLOG_EVERY / 4)  # no rows: not written out yet
+        sizes.append(path.stat().st_size)
+        part.add(0.5, np.array([1.0, 2.0, 3.0]), 0.25, 0.0)
+        agent._logged([heartbeat])
+        sent = agent.idle(now=start + TLOG_EVERY / 2)  # the part takes its rows
+        sizes.append(path.stat().st_size)
+    part.close()
+    record = 8 + len(heartbeat[1])
+    assert sent and not part.rows
+    assert sizes == [record, record, 3 * record]
