@@ -902,6 +902,7 @@ def _cm(value: float) -> int:
 def main(argv: list[str] | None = None) -> int:
     from chaoslink.recording import PlantPart
     from chaoslink.transport import (
+        Stalls,
         UdpTransport,
         add_signing_arguments,
         parse,
@@ -937,6 +938,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="copters start on the ground and need MAV_CMD_NAV_TAKEOFF")
     parser.add_argument("--record", help="write positions to this .rrd part")
     parser.add_argument("--recording-id", default="")
+    parser.add_argument("--stats", help="real time: write the loop's stalls to this JSON "
+                                        "file when it ends")
     add_signing_arguments(parser)
     args = parser.parse_args(argv)
     key = signing_key(parser, args)
@@ -960,11 +963,15 @@ def main(argv: list[str] | None = None) -> int:
     transports = {plant.link(i): UdpTransport(parse(f"udpin:{args.host}:"
                                                     f"{port_of(args.base_port, i)}"))
                   for i in plant.hosted}
+    stalls = Stalls() if realtime else None
     try:
-        serve_process(plant, transports, stamps=realtime)
+        serve_process(plant, transports, stamps=realtime, stalls=stalls)
     finally:
         if recorder is not None:
             recorder.close()
+        if args.stats and stalls is not None:
+            with open(args.stats, "w", encoding="utf-8") as handle:
+                json.dump({"stalls": stalls.figures()}, handle, indent=2)
     return 0
 
 

@@ -279,7 +279,8 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
                                      "--frame", options.frame,
                                      "--position-delay", str(options.position_delay),
                                      *(["--on-ground"] if options.on_ground else []), *hosted,
-                                     "--record", str(parts / "plant.rrd")], logs / "plant.log")
+                                     "--record", str(parts / "plant.rrd"),
+                                     "--stats", str(parts / "plant.json")], logs / "plant.log")
                 ] if the_plan.sitl else []
     vehicle_links = [arg for s in the_plan.vehicles for arg in ("--vehicle",
                                                                  the_plan.medium_link(s))]
@@ -542,12 +543,15 @@ def missed_spells(agents: list[dict], period: float) -> tuple[list[dict], int]:
              "missed": s["missed"], "agents": sorted(s["agents"])} for s in kept], len(spells)
 
 
-def process_stalls(agents: list[dict], channel: dict, *, kept: bool = False) -> dict:
+def process_stalls(agents: list[dict], channel: dict, plant: dict | None = None, *,
+                   kept: bool = False) -> dict:
     """Each process's late and long wake-ups (chaoslink.transport.Stalls), by its name
-    (``medium``, ``agent 3``, ``agent 4-7``): their counts and the longest of each, and
-    (``kept``) the times of those kept, which the run's ``channel.json`` and (with
-    ``--keep-parts``) its ``parts/agent-<i>.json`` hold."""
-    named = [("medium", channel.get("stalls"))]
+    (``plant``, ``medium``, ``agent 3``, ``agent 4-7``): their counts and the longest of
+    each, and (``kept``) the times of those kept, which the run's ``channel.json`` and
+    (with ``--keep-parts``) its ``parts/plant.json`` and ``parts/agent-<i>.json`` hold.
+    No period waits on the plant (an agent flies on the latest telemetry), but its CPU
+    is the agents' and the emulator's too, and a late telemetry is a stale one."""
+    named = [("plant", (plant or {}).get("stalls")), ("medium", channel.get("stalls"))]
     for a in agents:
         if a.get("stalls"):  # a process's first agent has them
             ids = a["stalls"]["agents"]
@@ -558,7 +562,8 @@ def process_stalls(agents: list[dict], channel: dict, *, kept: bool = False) -> 
             for name, figures in named if figures}
 
 
-def realtime_figures(agents: list[dict], channel: dict, period: float) -> dict:
+def realtime_figures(agents: list[dict], channel: dict, period: float,
+                     plant: dict | None = None) -> dict:
     """Latency agent → medium → agent over every period of every agent, and deadlines
     (and when they were missed: :func:`missed_spells`)."""
     import numpy as np
@@ -574,7 +579,7 @@ def realtime_figures(agents: list[dict], channel: dict, period: float) -> dict:
             "periods_without_r": sum(a.get("unheld", 0) for a in agents),
             "overruns": sum(a["overruns"] for a in agents),
             **dict(zip(("missed_spells", "missed_spell_count"), missed_spells(agents, period))),
-            "stalls": process_stalls(agents, channel),
+            "stalls": process_stalls(agents, channel, plant),
             "late_samples": channel.get("late_samples", 0),
             "held_periods": channel.get("held_periods", 0),
             "skipped_periods": channel.get("skipped_periods", 0)}
@@ -648,8 +653,10 @@ def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_
                                         "vehicle_reboots")}
         for a in agents]
     if options.realtime:
-        summary["swarm"]["realtime"] = realtime_figures(agents, channel,
-                                                       summary["exchange_period"])
+        plant = out / "parts" / "plant.json"  # (none where every vehicle is external)
+        summary["swarm"]["realtime"] = realtime_figures(
+            agents, channel, summary["exchange_period"],
+            json.loads(plant.read_text(encoding="utf-8")) if plant.exists() else None)
     (out / SUMMARY).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     if not options.keep_parts:
         shutil.rmtree(out / "parts", ignore_errors=True)

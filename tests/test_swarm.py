@@ -389,7 +389,9 @@ def test_realtime_swarm_follows_the_wall_clock_and_reports_its_deadlines(tmp_pat
 def test_a_stalled_emulator_is_one_spell_of_missed_deadlines_of_every_agent(tmp_path):
     """The emulator stopped (SIGSTOP) for 0.6 s mid-flight, 24 periods at 40 Hz: every
     agent misses those periods, and the summary says when, as one spell naming all five,
-    and which process stalled; the run goes on to its end."""
+    and which process stalled; the run goes on to its end. Then the plant stopped for
+    0.3 s: its own loop counts that (no period waits on it: the agents fly on the latest
+    telemetry)."""
     process = subprocess.Popen([*CLI, "swarm", "static-five", "--realtime", "--time-scale",
                                 "2", "--duration", "30", "--exchange-period", "0.05",
                                 "--base-port", str(next(PORTS)), "--out", str(tmp_path),
@@ -406,6 +408,11 @@ def test_a_stalled_emulator_is_one_spell_of_missed_deadlines_of_every_agent(tmp_
         os.kill(medium, signal.SIGSTOP)
         time.sleep(0.6)
         os.kill(medium, signal.SIGCONT)
+        time.sleep(2.0)
+        plant = next(k for k in children(process.pid) if part_name(k) == "plant")
+        os.kill(plant, signal.SIGSTOP)
+        time.sleep(0.3)
+        os.kill(plant, signal.SIGCONT)
         stdout, stderr = process.communicate(timeout=120)
     finally:
         if process.poll() is None:
@@ -422,7 +429,9 @@ def test_a_stalled_emulator_is_one_spell_of_missed_deadlines_of_every_agent(tmp_
     # and the emulator's loop saw its own stall: woken 0.6 s late, or busy 0.6 s
     medium = rt["stalls"]["medium"]
     assert max(medium["worst_late_s"], medium["worst_long_s"]) >= 0.5, rt["stalls"]
-    assert set(rt["stalls"]) == {"medium", *(f"agent {i}" for i in range(5))}
+    assert set(rt["stalls"]) == {"plant", "medium", *(f"agent {i}" for i in range(5))}
+    plant = rt["stalls"]["plant"]
+    assert max(plant["worst_late_s"], plant["worst_long_s"]) >= 0.25, rt["stalls"]
     # and the launcher says so
     assert f"deadlines  {rt['missed_deadlines']} missed of {rt['periods']} periods" in stdout
     assert "(agents 0, 1, 2, 3, 4)" in stdout and "stalls     " in stdout

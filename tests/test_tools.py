@@ -262,12 +262,13 @@ def test_the_soak_puts_each_spell_of_missed_deadlines_beside_the_stalls_that_ove
                 if stalls else {})}))
     (tmp_path / "channel.json").write_text(json.dumps(
         {"stalls": {"kept": [[104.98, "late", 0.035]]}}))
+    (parts / "plant.json").write_text(json.dumps({"stalls": {"kept": [[400.0, "long", 0.007]]}}))
     spells = soak.wall_spells(parts, 0.02)
     assert [(s["first"], s["last"], s["missed"], s["agents"]) for s in spells] == \
         [(105.0, 105.01, 4, [0, 1]), (115.0, 115.0, 1, [0])]
     processes = soak.process_stalls(tmp_path)
-    assert processes == {"medium late": [(104.98, 0.035)], "agent 0 long": [(114.99, 0.02)],
-                         "agent 1-2 late": [(300.0, 0.5)]}
+    assert processes == {"plant long": [(400.0, 0.007)], "medium late": [(104.98, 0.035)],
+                         "agent 0 long": [(114.99, 0.02)], "agent 1-2 late": [(300.0, 0.5)]}
     machine = soak.probe_stalls("# /dev/cpu_dma_latency set to 0us\n"
                                 "T: 0 Spike:   40500: TS:  105020000\n"
                                 "T: 0 Spike:    6000: TS:  200000000\nspikes = 2\n")
@@ -278,7 +279,7 @@ def test_the_soak_puts_each_spell_of_missed_deadlines_beside_the_stalls_that_ove
     assert soak.beside(first["first"], first["last"], machine, 0.02, 0.01) == 0.0405
     assert soak.beside(second["first"], second["last"], machine, 0.02, 0.01) == 0.0
     assert [soak.beside(second["first"], second["last"], found, 0.02, 0.01)
-            for found in processes.values()] == [0.0, 0.02, 0.0]
+            for found in processes.values()] == [0.0, 0.0, 0.02, 0.0]
     assert soak.beside(first["first"], first["last"], processes["medium late"], 0.02,
                        0.01) == 0.035
 
