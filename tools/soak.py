@@ -16,12 +16,12 @@ rt-tests``), a probe of the machine itself: one thread at the normal policy, wok
 ``--probe-interval`` µs, which records every wake-up later than ``--probe-spike`` ms and
 when (``--laptop``: it leaves /dev/cpu_dma_latency alone). Each spell of missed
 deadlines (sitl.swarm.missed_spells) is then put beside the probe's stalls and the
-processes' own (chaoslink.transport.Stalls: a wake-up of the emulator's or an agent's loop
-more than 5 ms late, or more than 5 ms long): a spell that a stall of the probe's
-overlaps is the machine's (its other guests, its hypervisor, or every core busy); one
-beside a process's long wake-up alone is that process's code to look at. The agents'
-missed periods and stalls are read from their parts (``--keep-parts``), the emulator's
-from ``channel.json``, as wall-clock times.
+processes' own (chaoslink.transport.Stalls: a wake-up of the plant's, the emulator's or
+an agent's loop more than 5 ms late, or more than 5 ms long): a spell that a stall of
+the probe's overlaps is the machine's (its other guests, its hypervisor, or every core
+busy); one beside a process's long wake-up alone is that process's code to look at. The
+agents' missed periods and stalls and the plant's stalls are read from their parts
+(``--keep-parts``), the emulator's from ``channel.json``, as wall-clock times.
 """
 
 from __future__ import annotations
