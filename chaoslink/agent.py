@@ -304,12 +304,12 @@ class Agent:
         run goes through many periods in TLOG_EVERY s, and a kill between the two left
         the recording rows newer than anything in the tlog."""
         now = time.monotonic() if now is None else now
-        batching = batch and self.part is not None and not self.part.pending \
-            and self.part.due(now)
-        if self.tlog is not None and (batching or now - self.tlog_written >= TLOG_EVERY):
+        part = self.part if batch else None
+        if self.tlog is not None and (now - self.tlog_written >= TLOG_EVERY or
+                                      part is not None and part.takes_rows(now)):
             self.tlog.flush()
             self.tlog_written = now
-        return batch and self.part is not None and self.part.idle(now)
+        return part is not None and part.idle(now)
 
     def on_timer(self, now: float):
         out = []

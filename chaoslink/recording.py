@@ -348,6 +348,11 @@ class Part:
             (bool(self.rows) and (time.monotonic() if now is None else now) - self.oldest
              > self.max_age)
 
+    def takes_rows(self, now: float | None = None) -> bool:
+        """The next :meth:`idle` takes the buffered rows into a new batch (none of the
+        last is left to send, and the rows are a full batch or older than ``max_age``)."""
+        return not self.pending and self.due(now)
+
     def idle(self, now: float | None = None) -> bool:
         """One send of a batch if one is :meth:`due` (between periods, off the critical
         path): a process killed outright loses at most ``max_age`` s and a few wake-ups.
@@ -355,7 +360,7 @@ class Part:
         rows, and the emulator's nine or more in one go stood between its datagrams in
         and its answers out (0.7-0.8 ms in memory against 0.2, ``tools/bench_parts.py``;
         more in a loaded swarm). True if it sent."""
-        if not self.pending and self.due(now):
+        if self.takes_rows(now):
             self._batch()
         if not self.pending:
             return False

@@ -562,6 +562,13 @@ def process_stalls(agents: list[dict], channel: dict, plant: dict | None = None,
             for name, figures in named if figures}
 
 
+def plant_stats(parts: Path) -> dict | None:
+    """The plant's figures from a run's parts (``plant.json``), None where it wrote none
+    (every vehicle external, or the plant killed outright)."""
+    path = parts / "plant.json"
+    return json.loads(path.read_text(encoding="utf-8")) if path.exists() else None
+
+
 def realtime_figures(agents: list[dict], channel: dict, period: float,
                      plant: dict | None = None) -> dict:
     """Latency agent → medium → agent over every period of every agent, and deadlines
@@ -653,10 +660,8 @@ def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_
                                         "vehicle_reboots")}
         for a in agents]
     if options.realtime:
-        plant = out / "parts" / "plant.json"  # (none where every vehicle is external)
         summary["swarm"]["realtime"] = realtime_figures(
-            agents, channel, summary["exchange_period"],
-            json.loads(plant.read_text(encoding="utf-8")) if plant.exists() else None)
+            agents, channel, summary["exchange_period"], plant_stats(out / "parts"))
     (out / SUMMARY).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     if not options.keep_parts:
         shutil.rmtree(out / "parts", ignore_errors=True)

@@ -84,13 +84,13 @@ def process_stalls(out: Path) -> dict[str, list[tuple[float, float]]]:
     """Each process's late and long wake-ups (chaoslink.transport.Stalls, the ones it
     kept) as (began, s), by process and kind (``medium late``, ``agent 2 long``), from
     the run's ``channel.json`` and its plant's and agents' parts."""
+    from sitl.swarm import plant_stats
     from sitl.swarm import process_stalls as by_process
     channel = json.loads((out / "channel.json").read_text())
     agents = [json.loads(p.read_text()) for p in sorted((out / "parts").glob("agent-*.json"))]
-    plant = out / "parts" / "plant.json"
-    plant = json.loads(plant.read_text()) if plant.exists() else None
     found: dict[str, list[tuple[float, float]]] = {}
-    for name, figures in by_process(agents, channel, plant, kept=True).items():
+    for name, figures in by_process(agents, channel, plant_stats(out / "parts"),
+                                    kept=True).items():
         for began, kind, seconds in figures["kept"]:
             found.setdefault(f"{name} {kind}", []).append((began, seconds))
     return found
