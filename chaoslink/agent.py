@@ -311,6 +311,12 @@ class Agent:
             self.tlog_written = now
         return part is not None and part.idle(now)
 
+    def idle_due(self) -> float:
+        """When :meth:`idle` may next have something to do (its tlog's or its
+        recording's time); until the agent is served again (its rows come then)."""
+        due = self.tlog_written + TLOG_EVERY if self.tlog is not None else math.inf
+        return due if self.part is None else min(due, self.part.due_at())
+
     def on_timer(self, now: float):
         out = []
         if self.dry_run and self.state in ("waiting", "configuring"):
@@ -1056,7 +1062,15 @@ def _prune(store: dict, k: int) -> None:
 class AgentGroup:
     """Several agents served by one process, each still its own MAVLink identity with its
     own two links (named ``"I:vehicle"`` and ``"I:medium"`` for agent I). Nothing is
-    shared between them but the loop: what each computes is what it would alone."""
+    shared between them but the loop: what each computes is what it would alone.
+
+    The group wakes several times a period, and most wake-ups concern a few of its
+    agents: the ones whose datagrams came, or whose period is due. So it asks each agent
+    for its deadline, and what its ``idle`` waits on, only after that agent was served,
+    and serves an agent flying in real time on a wake-up only when its deadline has come
+    (its period: its link watches then run once a period, not on every wake-up of the
+    group). Asking all of them every wake-up cost a group of 25 agents in a swarm of 50
+    at 100 Hz about 1 ms of CPU a period (``tools/phases.py``)."""
 
     def __init__(self, agents: list[Agent]) -> None:
         self.agents = {agent.i: agent for agent in agents}
@@ -1065,39 +1079,54 @@ class AgentGroup:
                      for agent in agents}
         self.routes = {tag: (self.agents[i], link) for i, tags in self.tags.items()
                        for link, tag in tags.items()}
-        self.passives: dict[tuple[int, frozenset], frozenset[str]] = {}
+        self.passive_links: tuple = ()
+        self.passive_tags: frozenset[str] = frozenset()
+        # per agent, as of when it was last served: its deadline, and when its idle() may
+        # next have something to do; served since: to be asked again
+        self.due = dict.fromkeys(self.agents, -math.inf)
+        self.idle_due = dict.fromkeys(self.agents, -math.inf)
+        self.served = set(self.agents)
 
     def _tagged(self, index: int, outgoing):
         tags = self.tags[index]
         return [(tags[link], data, peer) for link, data, peer in outgoing]
 
+    def _refresh(self) -> None:
+        for i in self.served:
+            agent = self.agents[i]
+            self.due[i], self.idle_due[i] = agent.deadline(), agent.idle_due()
+        self.served.clear()
+
     def deadline(self) -> float:
-        return min(agent.deadline() for agent in self.agents.values())
+        self._refresh()
+        return min(self.due.values())
 
     def done(self) -> bool:
         return all(agent.done() for agent in self.agents.values())
 
     def passive(self) -> frozenset[str]:
-        out: frozenset[str] = frozenset()
-        for agent in self.agents.values():
-            links = agent.passive()
-            if links:
-                key = (agent.i, links)
-                if key not in self.passives:
-                    self.passives[key] = frozenset(self.tags[agent.i][link] for link in links)
-                out |= self.passives[key]
-        return out
+        links = tuple(agent.passive() for agent in self.agents.values())
+        if links != self.passive_links:  # (the agents' two constants: compared by identity)
+            self.passive_links = links
+            self.passive_tags = frozenset(self.tags[i][link] for i, agent_links in
+                                          zip(self.agents, links) for link in agent_links)
+        return self.passive_tags
 
     def on_datagram(self, link: str, data: bytes, peer, now: float):
         agent, name = self.routes[link]
+        self.served.add(agent.i)
         return self._tagged(agent.i, agent.on_datagram(name, data, peer, now))
 
     def on_timer(self, now: float):
+        self._refresh()
         out = []
-        for agent in self.agents.values():
+        for i, agent in self.agents.items():
+            if now < self.due[i] and agent.state == "flying" and not agent.lockstep:
+                continue  # not its period yet: nothing to do (the class docstring)
+            self.served.add(i)
             sent = agent.on_timer(now)
             if sent:
-                out.extend(self._tagged(agent.i, sent))
+                out.extend(self._tagged(i, sent))
         return out
 
     def idle(self) -> None:
@@ -1108,9 +1137,12 @@ class AgentGroup:
         with one a wake-up (``tools/phases.py``; a send costs 0.3-1 ms here, whatever its
         rows). One at a time, each waits a few wake-ups at most (a group wakes several
         times a period)."""
+        self._refresh()
         sent, now = False, time.monotonic()
-        for agent in self.agents.values():
-            sent = agent.idle(batch=not sent, now=now) or sent
+        for i, agent in self.agents.items():
+            if now >= self.idle_due[i]:
+                self.served.add(i)
+                sent = agent.idle(batch=not sent, now=now) or sent
 
 
 def _for_agent(template: str | None, index: int) -> str | None:

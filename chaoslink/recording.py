@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import collections
 import json
+import math
 import time
 import uuid
 import warnings
@@ -347,6 +348,12 @@ class Part:
         return bool(self.pending) or len(self.rows) >= self.batch or \
             (bool(self.rows) and (time.monotonic() if now is None else now) - self.oldest
              > self.max_age)
+
+    def due_at(self) -> float:
+        """From when :meth:`due` is true, until rows are added (-inf: now)."""
+        if self.pending or len(self.rows) >= self.batch:
+            return -math.inf
+        return self.oldest + self.max_age if self.rows else math.inf
 
     def takes_rows(self, now: float | None = None) -> bool:
         """The next :meth:`idle` takes the buffered rows into a new batch (none of the

@@ -78,6 +78,38 @@ def test_agents_sharing_a_process_compute_what_each_computes_alone(per_process):
     assert medium.finished
 
 
+@pytest.mark.parametrize("per_process", [2, 5])
+def test_agents_sharing_a_process_in_real_time_fly_what_each_flies_alone(per_process,
+                                                                         monkeypatch):
+    """A group serves an agent flying in real time only when that agent's deadline has
+    come (AgentGroup), not on every wake-up: the run is the same, number for number, as
+    the agents' alone, with far fewer of their timer calls."""
+    scenario = load_scenario("five-robots", {"duration": 3.0, "coupling": "sampled",
+                                             "exchange_period": 0.05, "record_interval": 0.1})
+    calls = collections.Counter()
+    on_timer = Agent.on_timer
+
+    def counted(self, now):
+        calls[self.i] += 1
+        return on_timer(self, now)
+
+    monkeypatch.setattr(Agent, "on_timer", counted)
+    runs = []
+    for grouped in (None, per_process):
+        calls.clear()
+        _, plant, medium, agents = _swarm(scenario, "px4", lockstep=False, max_time=60.0,
+                                          step=0.01, per_process=grouped)
+        assert medium.finished and all(a.done() for a in agents)
+        runs.append((plant, agents, sum(calls.values())))
+    (plant, alone, alone_calls), (grouped_plant, grouped, grouped_calls) = runs
+    for a, b in zip(grouped, alone):
+        assert np.array_equal(np.array(a.samples.x), np.array(b.samples.x))
+        assert a.samples.sigma == b.samples.sigma and a.samples.rho == b.samples.rho
+        assert (a.tick, a.missed, a.overruns) == (b.tick, b.missed, b.overruns)
+    assert np.array_equal(grouped_plant.p, plant.p)
+    assert grouped_calls < 0.6 * alone_calls  # (measured: 0.45)
+
+
 @pytest.mark.parametrize("name", ["five-robots", "formation"])
 def test_lost_datagrams_are_asked_for_again_and_change_nothing(name):
     """Every 17th datagram lost, on every link and in both directions: the retries (CL_TX
