@@ -1069,8 +1069,9 @@ class AgentGroup:
     for its deadline, and what its ``idle`` waits on, only after that agent was served,
     and serves an agent flying in real time on a wake-up only when its deadline has come
     (its period: its link watches then run once a period, not on every wake-up of the
-    group). Asking all of them every wake-up cost a group of 25 agents in a swarm of 50
-    at 100 Hz about 1 ms of CPU a period (``tools/phases.py``)."""
+    group). Asking all of them on every wake-up, a group of 25 agents in a swarm of 50 at
+    100 Hz spent 113-127 µs of CPU a period in ``deadline`` and ``passive``; 28-29 this
+    way (``tools/phases.py --size 50``, interleaved), about 2 % of the group's CPU."""
 
     def __init__(self, agents: list[Agent]) -> None:
         self.agents = {agent.i: agent for agent in agents}
@@ -1079,23 +1080,30 @@ class AgentGroup:
                      for agent in agents}
         self.routes = {tag: (self.agents[i], link) for i, tags in self.tags.items()
                        for link, tag in tags.items()}
-        self.passive_links: tuple = ()
-        self.passive_tags: frozenset[str] = frozenset()
-        # per agent, as of when it was last served: its deadline, and when its idle() may
-        # next have something to do; served since: to be asked again
+        # per agent, as of when it was last served: its deadline, when its idle() may
+        # next have something to do, its passive links; served since: to be asked again
         self.due = dict.fromkeys(self.agents, -math.inf)
         self.idle_due = dict.fromkeys(self.agents, -math.inf)
+        self.links: dict[int, frozenset[str]] = dict.fromkeys(self.agents, NO_LINKS)
         self.served = set(self.agents)
+        self.passive_tags: frozenset[str] = frozenset()
 
     def _tagged(self, index: int, outgoing):
         tags = self.tags[index]
         return [(tags[link], data, peer) for link, data, peer in outgoing]
 
     def _refresh(self) -> None:
+        changed = False
         for i in self.served:
             agent = self.agents[i]
             self.due[i], self.idle_due[i] = agent.deadline(), agent.idle_due()
+            links = agent.passive()
+            if links != self.links[i]:
+                self.links[i], changed = links, True
         self.served.clear()
+        if changed:
+            self.passive_tags = frozenset(self.tags[i][link] for i, links in self.links.items()
+                                          for link in links)
 
     def deadline(self) -> float:
         self._refresh()
@@ -1105,11 +1113,7 @@ class AgentGroup:
         return all(agent.done() for agent in self.agents.values())
 
     def passive(self) -> frozenset[str]:
-        links = tuple(agent.passive() for agent in self.agents.values())
-        if links != self.passive_links:  # (the agents' two constants: compared by identity)
-            self.passive_links = links
-            self.passive_tags = frozenset(self.tags[i][link] for i, agent_links in
-                                          zip(self.agents, links) for link in agent_links)
+        self._refresh()
         return self.passive_tags
 
     def on_datagram(self, link: str, data: bytes, peer, now: float):
