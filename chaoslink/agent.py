@@ -69,6 +69,7 @@ rather than only resynchronize when it is back.
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import logging
 import math
@@ -88,12 +89,14 @@ from .estimator import sigma_one
 from .motion import ray_directions, repulsion
 from .protocol import (
     CHAOS_LIMIT,
+    MAX_DATAGRAM,
     PROBE,
     RX,
     Endpoint,
     SetPositionTargetLocalNed,
     chaos_bye,
     chaos_name,
+    chaos_target,
     chaos_tx,
     finite_values,
     interval_settled,
@@ -102,6 +105,7 @@ from .protocol import (
     probe_intact,
     rebooted,
     signing_for,
+    split_frames,
     within_limit,
 )
 from .runs import load_scenario
@@ -128,6 +132,7 @@ POSITION_LIMIT = 1e7  # m: a LOCAL_POSITION_NED further out is not a position
 SPEED_LIMIT = 1e4     # m/s
 COMPANION = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 VEHICLE_ONLY, NO_LINKS = frozenset({"vehicle"}), frozenset()  # (passive links)
+MEDIUM_LINK = "medium"  # an AgentGroup's one chaos link, shared by its agents
 
 STATES = ("waiting", "configuring", "arming", "taking_off", "prestreaming", "moding", "flying",
           "probing", "done")
@@ -1060,9 +1065,16 @@ def _prune(store: dict, k: int) -> None:
 
 
 class AgentGroup:
-    """Several agents served by one process, each still its own MAVLink identity with its
-    own two links (named ``"I:vehicle"`` and ``"I:medium"`` for agent I). Nothing is
-    shared between them but the loop: what each computes is what it would alone.
+    """Several agents served by one process, each still its own MAVLink identity: its own
+    system id, endpoints, sequence numbers and signing stream on both links. Each has its
+    own vehicle link (``"I:vehicle"`` for agent I); the chaos link to the emulator is one
+    socket for all of them (``"medium"``), as a companion computer's components share
+    their one link to a router. What comes in on it is cut into frames, and each frame is
+    handed to the agent its array_id names (:func:`chaoslink.protocol.chaos_target`),
+    whose own endpoint checks it; a frame for none of them is a counted drop
+    (``drops``). What they send on it goes out bundled (``chaoslink.transport``): a
+    period's samples in one datagram, and the emulator's r's for them in one. Nothing
+    else is shared but the loop: what each computes is what it would alone.
 
     The group wakes several times a period, and most wake-ups concern a few of its
     agents: the ones whose datagrams came, or whose period is due. So it asks each agent
@@ -1076,10 +1088,10 @@ class AgentGroup:
     def __init__(self, agents: list[Agent]) -> None:
         self.agents = {agent.i: agent for agent in agents}
         # the group's link names, made once (a wake-up handles dozens of datagrams)
-        self.tags = {agent.i: {link: f"{agent.i}:{link}" for link in ("vehicle", "medium")}
+        self.tags = {agent.i: {"vehicle": f"{agent.i}:vehicle", "medium": MEDIUM_LINK}
                      for agent in agents}
-        self.routes = {tag: (self.agents[i], link) for i, tags in self.tags.items()
-                       for link, tag in tags.items()}
+        self.routes = {tags["vehicle"]: self.agents[i] for i, tags in self.tags.items()}
+        self.drops: collections.Counter = collections.Counter()  # the shared chaos link's
         # per agent, as of when it was last served: its deadline, when its idle() may
         # next have something to do, its passive links; served since: to be asked again
         self.due = dict.fromkeys(self.agents, -math.inf)
@@ -1117,9 +1129,32 @@ class AgentGroup:
         return self.passive_tags
 
     def on_datagram(self, link: str, data: bytes, peer, now: float):
-        agent, name = self.routes[link]
+        if link == MEDIUM_LINK:
+            return self._from_medium(data, peer, now)
+        agent = self.routes[link]
         self.served.add(agent.i)
-        return self._tagged(agent.i, agent.on_datagram(name, data, peer, now))
+        return self._tagged(agent.i, agent.on_datagram("vehicle", data, peer, now))
+
+    def _from_medium(self, data: bytes, peer, now: float):
+        """Each frame of a datagram to the agent it names; what is not a whole frame for
+        one of them is counted, by what it is, and goes no further."""
+        if not data or data[0] not in (0xFD, 0xFE):
+            self.drops["garbage"] += 1  # (bytes before the first frame: skipped)
+        if len(data) > MAX_DATAGRAM:
+            self.drops["oversized"] += 1
+            return []
+        frames, rest = split_frames(data)
+        if rest:
+            self.drops["truncated"] += 1
+        out = []
+        for frame in frames:
+            agent = self.agents.get(chaos_target(frame))
+            if agent is None:
+                self.drops["not_ours"] += 1  # another message, or for an agent elsewhere
+                continue
+            self.served.add(agent.i)
+            out.extend(self._tagged(agent.i, agent.on_datagram("medium", frame, peer, now)))
+        return out
 
     def on_timer(self, now: float):
         self._refresh()
@@ -1159,8 +1194,10 @@ def main(argv: list[str] | None = None) -> int:
     ``--id`` with its own ``--vehicle``)."""
     from .recording import AgentPart
     from .transport import (
+        BUNDLE,
         Stalls,
         TransportError,
+        UdpTransport,
         add_signing_arguments,
         open_transport,
         serve_process,
@@ -1229,7 +1266,9 @@ def main(argv: list[str] | None = None) -> int:
                                 clock=time.time, keep_samples=False))
             prefix = f"{index}:" if several else ""  # one agent: its own links, no group
             transports[f"{prefix}vehicle"] = open_transport(vehicle)
-            transports[f"{prefix}medium"] = open_transport(args.medium)
+        transports[MEDIUM_LINK] = open_transport(args.medium)  # (a group's: shared)
+        if isinstance(transports[MEDIUM_LINK], UdpTransport):
+            transports[MEDIUM_LINK].bundle = BUNDLE
         # batch policy in both clocks: an agent woken by the plant's or the emulator's
         # datagrams waits for it to finish sending them (in real time, the r's of a
         # period leave together, and the agents' clocks start together on r_0)
@@ -1245,7 +1284,8 @@ def main(argv: list[str] | None = None) -> int:
         for agent in agents:  # stopped by a signal: [safety] on_exit still goes out
             for link, data, peer in agent.farewell():
                 try:
-                    transports[f"{agent.i}:{link}" if several else link].send(data, peer)
+                    transports[f"{agent.i}:{link}" if several and link == "vehicle"
+                               else link].send(data, peer)
                 except (OSError, KeyError):
                     pass  # the link is gone: the autopilot's own timeout holds the vehicle
         for f in files:

@@ -452,6 +452,21 @@ def chaos_name(message: Message) -> bytes | None:
     return _name(message) if message.get_type() == "DEBUG_FLOAT_ARRAY" else None
 
 
+_CHAOS_ID = mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY.to_bytes(3, "little")
+_ARRAY_ID = 10 + 8  # DEBUG_FLOAT_ARRAY's array_id in a MAVLink 2 frame: after time_usec
+
+
+def chaos_target(frame: bytes) -> int | None:
+    """The agent a chaos message frame is for (its array_id), read from the frame's bytes
+    without decoding it, to hand it to that agent's endpoint, which checks it all (CRC,
+    signature, name); None for any other frame. A payload cut before array_id (MAVLink 2
+    drops trailing zeros) reads its missing bytes as the zeros they were."""
+    if len(frame) < 12 or frame[0] != 0xFD or frame[7:10] != _CHAOS_ID:
+        return None
+    end = min(len(frame), 10 + frame[1])
+    return int.from_bytes(frame[_ARRAY_ID:min(_ARRAY_ID + 2, end)].ljust(2, b"\0"), "little")
+
+
 def _name(message: Message) -> bytes:
     name = message.name
     return name.encode() if isinstance(name, str) else bytes(name).rstrip(b"\0")

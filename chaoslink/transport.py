@@ -21,6 +21,15 @@ In real time a service may also name *passive* links (``Service.passive``): link
 datagrams never wake the loop, read instead on every wake-up, each still at the time it
 came (so only where the kernel stamps them). A real-time plant steps on its clock and
 uses the latest setpoints; it no longer wakes for each of twenty setpoints a period.
+
+A UDP link may *bundle* (``UdpTransport.bundle``): the frames a service hands over in
+one call for the same peer go out in as few datagrams as fit ``bundle`` bytes each
+(:func:`bundled`), as MAVLink over UDP allows (a receiver cuts a datagram into its
+frames). The chaos link does, between a process of several agents and the emulator: a
+period's samples, and its r's, were a datagram each, and a datagram costs a send, a
+receive and a wake-up's share (9 µs of CPU a frame on loopback here, 1.6 bundled by 25:
+``tools/load.py --codec``). The vehicle links do not: an autopilot is not ours to
+assume it of.
 """
 
 from __future__ import annotations
@@ -111,6 +120,7 @@ class UdpTransport:
     address: Address
     peers: dict = field(default_factory=dict)
     dropped_sends: int = 0
+    bundle: int = 0  # bytes a datagram of bundled frames may hold (0: one frame a datagram)
 
     def __post_init__(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -377,6 +387,7 @@ def serve(service: Service, transports: dict[str, Transport], *,
     stamped = {name for name, t in transports.items()
                if stamps and hasattr(t, "stamp") and t.stamp()}
     idle = getattr(service, "idle", None)
+    limits = _limits(transports)
     passive_now = getattr(service, "passive", None) if stamped else None
     passive: frozenset[str] = frozenset()
     try:
@@ -399,16 +410,17 @@ def serve(service: Service, transports: dict[str, Transport], *,
             if passive:
                 ready += quiet.select(0)
             if ready and stamped:
-                came = _hand_over(service, transports, ready, stamped, woke, passive)
+                came = _hand_over(service, transports, ready, stamped, woke, passive, limits)
                 due = max(asked, min(due, came))  # ... a datagram that wakes it came
             else:
                 for key, _ in ready:
                     link = key.data
                     for data, peer in transports[link].read():
-                        _send(transports, service.on_datagram(link, data, peer, clock()))
+                        _send(transports, service.on_datagram(link, data, peer, clock()),
+                              limits)
             if stalls is not None and woke - due > stalls.threshold:
                 stalls.note("late", due, woke - due)
-            _send(transports, service.on_timer(clock()))
+            _send(transports, service.on_timer(clock()), limits)
             if idle is not None:
                 idle()
             if stalls is not None and (spent := clock() - woke) > stalls.threshold:
@@ -429,7 +441,7 @@ def _move(transports, waking, quiet, back: frozenset, away: frozenset) -> None:
 
 
 def _hand_over(service, transports, ready, stamped, now: float,
-               passive: frozenset[str] = frozenset()) -> float:
+               passive: frozenset[str] = frozenset(), limits: dict | None = None) -> float:
     """Every datagram waiting on the ``ready`` links, to the service in the order they
     came. Returns when the first of them on a link that wakes the loop (not
     ``passive``) came (``now`` if none says)."""
@@ -445,7 +457,7 @@ def _hand_over(service, transports, ready, stamped, now: float,
     if len(came) > 1:
         came.sort(key=operator.itemgetter(0))
     for at, link, data, peer in came:
-        _send(transports, service.on_datagram(link, data, peer, at))
+        _send(transports, service.on_datagram(link, data, peer, at), limits)
     return next((at for at, link, _, _ in came if link not in passive), now)
 
 
@@ -503,6 +515,34 @@ def _die_with_parent() -> bool:
     return os.getppid() == int(expected)
 
 
-def _send(transports: dict[str, Transport], outgoing: Outgoing) -> None:
+BUNDLE = 1400  # bytes: a bundle fits an Ethernet frame, so no IP fragments on a network
+
+
+def bundled(outgoing: Outgoing, limits: dict[str, int]) -> Outgoing:
+    """``outgoing`` with the frames for one link and peer joined into datagrams of at most
+    ``limits[link]`` bytes, each where its first frame was; links not in ``limits``, and
+    a frame larger than its limit, go as they are. Order is kept within each link."""
+    out: list = []
+    open_at: dict[tuple, int] = {}  # (link, peer) → the index of its bundle being filled
+    for link, data, peer in outgoing:
+        limit = limits.get(link, 0)
+        if limit:
+            at = open_at.get((link, peer))
+            if at is not None and len(out[at][1]) + len(data) <= limit:
+                out[at] = (link, out[at][1] + data, peer)
+                continue
+            open_at[(link, peer)] = len(out)
+        out.append((link, data, peer))
+    return out
+
+
+def _limits(transports: dict[str, Transport]) -> dict[str, int]:
+    return {name: t.bundle for name, t in transports.items() if getattr(t, "bundle", 0)}
+
+
+def _send(transports: dict[str, Transport], outgoing: Outgoing,
+          limits: dict[str, int] | None = None) -> None:
+    if limits and len(outgoing) > 1:
+        outgoing = bundled(outgoing, limits)
     for link, data, peer in outgoing:
         transports[link].send(data, peer)

@@ -584,6 +584,7 @@ class Medium:
 def main(argv: list[str] | None = None) -> int:
     from chaoslink.recording import ChannelPart
     from chaoslink.transport import (
+        BUNDLE,
         Stalls,
         UdpTransport,
         add_signing_arguments,
@@ -631,7 +632,8 @@ def main(argv: list[str] | None = None) -> int:
                     faults=faults, recorder=recorder, key=key, clock=time.time)
     vehicles = args.vehicle or [f"udpout:127.0.0.1:{port_of(args.base_port, i)}"
                                 for i in range(scenario.n_agents)]
-    transports = {"agents": UdpTransport(parse(args.listen))}
+    # the r's for the agents behind one socket (a process of several) go in one datagram
+    transports = {"agents": UdpTransport(parse(args.listen), bundle=BUNDLE)}
     if len(vehicles) != scenario.n_agents:
         parser.error(f"{len(vehicles)} --vehicle for the scenario's {scenario.n_agents} "
                      "vehicles (fix: one --vehicle per vehicle, in index order)")

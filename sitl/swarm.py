@@ -9,7 +9,8 @@ duplicate system ids or ports already taken, prints the connection table, starts
     medium   python -m sitl.medium    agents on udpin:HOST:BASE+10N; udpout to each vehicle
     agent i  python -m chaoslink.agent  udpout to vehicle i and to the medium
              (``agents_per_process`` > 1: consecutive agents share one process, each
-             still its own sysid and its own two links)
+             still its own sysid and vehicle link; their link to the medium is one
+             socket, its frames bundled: chaoslink.agent.AgentGroup)
 
 (forked from the launcher on Linux, which has their modules imported and the kernel
 loaded: :mod:`sitl.spawn`; ``start_method="exec"``: as fresh interpreters) and

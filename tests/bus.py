@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import collections
 
+from chaoslink.transport import BUNDLE, bundled
+
 
 class Bus:
     def __init__(self) -> None:
@@ -20,6 +22,9 @@ class Bus:
         self.now = 0.0
         self.delivered = 0
         self.tap = None  # callable(src, dst, data) to drop (return False) or watch datagrams
+        # the links that bundle, as the services' own mains open them: the chaos link at
+        # both ends (chaoslink.transport.bundled)
+        self.limits = {"agents": BUNDLE, "medium": BUNDLE}
 
     def add(self, name: str, service: object) -> None:
         self.services[name] = service
@@ -40,6 +45,8 @@ class Bus:
         self.targets[src] = dst
 
     def _emit(self, name: str, outgoing) -> None:
+        if len(outgoing) > 1:
+            outgoing = bundled(outgoing, self.limits)
         for link, data, peer in outgoing:
             src = (name, link)
             if peer is not None:

@@ -14,6 +14,7 @@ from bus import Bus
 from pymavlink.dialects.v20 import ardupilotmega
 
 from chaoslink.agent import Agent, AgentGroup
+from chaoslink.protocol import Endpoint
 from chaoslink.runs import load_scenario
 from chaoslink.simulate import simulate
 from chaoslink.wire import Site
@@ -36,12 +37,12 @@ def _swarm(scenario, personality="px4", tap=None, per_process=None, bus=None, ma
         if per_process is None:
             bus.add(f"agent{i}", agent)
             name, prefix = f"agent{i}", ""
-        else:  # AgentGroup's link names, "I:vehicle" and "I:medium"
+        else:  # AgentGroup's link names: "I:vehicle", and "medium" for all of them
             name, prefix = f"group{i // per_process}", f"{i}:"
             if i % per_process == 0:
                 bus.add(name, AgentGroup(agents[i:i + per_process]))
         bus.connect((name, f"{prefix}vehicle"), ("plant", f"vehicle-{i}"))
-        bus.connect((name, f"{prefix}medium"), ("medium", "agents"))
+        bus.connect((name, "medium"), ("medium", "agents"))
         bus.connect(("medium", f"vehicle-{i}"), ("plant", f"vehicle-{i}"))
     bus.run(lambda: all(a.done() for a in agents) and medium.finished, max_time=max_time,
             step=step)
@@ -82,8 +83,9 @@ def test_agents_sharing_a_process_compute_what_each_computes_alone(per_process):
 def test_agents_sharing_a_process_in_real_time_fly_what_each_flies_alone(per_process,
                                                                          monkeypatch):
     """A group serves an agent flying in real time only when that agent's deadline has
-    come (AgentGroup), not on every wake-up: the run is the same, number for number, as
-    the agents' alone, with far fewer of their timer calls."""
+    come (AgentGroup), not on every wake-up, and its agents share one chaos link, whose
+    frames come and go bundled: the run is the same, number for number, as the agents'
+    alone, with far fewer of their timer calls and datagrams."""
     scenario = load_scenario("five-robots", {"duration": 3.0, "coupling": "sampled",
                                              "exchange_period": 0.05, "record_interval": 0.1})
     calls = collections.Counter()
@@ -94,13 +96,22 @@ def test_agents_sharing_a_process_in_real_time_fly_what_each_flies_alone(per_pro
         return on_timer(self, now)
 
     monkeypatch.setattr(Agent, "on_timer", counted)
-    runs = []
+    runs, bundles = [], collections.Counter()
+
+    def frames(src, dst, data):  # the r's for a group: frames in each datagram
+        if src == ("medium", "agents") and dst[0].startswith("group"):
+            bundles[len(Endpoint(1, 191).receive(data))] += 1
+
     for grouped in (None, per_process):
         calls.clear()
         _, plant, medium, agents = _swarm(scenario, "px4", lockstep=False, max_time=60.0,
-                                          step=0.01, per_process=grouped)
+                                          step=0.01, per_process=grouped, tap=frames)
         assert medium.finished and all(a.done() for a in agents)
         runs.append((plant, agents, sum(calls.values())))
+    # a period's r's for a group's agents came in one datagram (the last group may be
+    # smaller): periods × groups datagrams, not periods × agents
+    assert bundles.most_common(1)[0][0] == per_process
+    assert sum(bundles.values()) < 1.1 * 60 * -(-5 // per_process)
     (plant, alone, alone_calls), (grouped_plant, grouped, grouped_calls) = runs
     for a, b in zip(grouped, alone):
         assert np.array_equal(np.array(a.samples.x), np.array(b.samples.x))
@@ -108,6 +119,56 @@ def test_agents_sharing_a_process_in_real_time_fly_what_each_flies_alone(per_pro
         assert (a.tick, a.missed, a.overruns) == (b.tick, b.missed, b.overruns)
     assert np.array_equal(grouped_plant.p, plant.p)
     assert grouped_calls < 0.6 * alone_calls  # (measured: 0.45)
+
+
+def test_a_group_hands_each_frame_of_its_chaos_link_to_the_agent_it_names_and_counts_the_rest():
+    """Its agents' one chaos link: each frame of a datagram goes to the agent its array_id
+    names, whose endpoint checks it; what is for none of them, or not a whole frame, is
+    counted by what it is, and a flood of random and mangled datagrams is all counted."""
+    from chaoslink.protocol import chaos_rx
+    from sitl.medium import MEDIUM_SYSID
+
+    scenario = load_scenario("static-five", {"coupling": "sampled", "exchange_period": 0.05})
+    agents = [Agent(scenario, i, lockstep=False) for i in (0, 1)]
+    group = AgentGroup(agents)
+    medium = Endpoint(MEDIUM_SYSID, 1)
+
+    def rx(i, r):
+        return medium.encode(chaos_rx(i, 0.0, r))
+
+    peer = ("127.0.0.1", 5)
+    group.on_datagram("medium", rx(0, 0.25) + rx(1, 0.5), peer, 0.0)
+    assert agents[0].signal[0][0] == 0.25 and agents[1].signal[0][0] == 0.5
+    heartbeat = medium.encode(ardupilotmega.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+    bad_crc = bytearray(rx(0, 0.75))
+    bad_crc[-1] ^= 0xFF
+    for data in (rx(3, 0.75), heartbeat, b"\x00garbage", rx(1, 0.75)[:-3], b"\xfd" * 3000,
+                 bytes(bad_crc)):
+        group.on_datagram("medium", data, peer, 0.0)
+    assert dict(group.drops) == {"not_ours": 2, "garbage": 1, "truncated": 1, "oversized": 1}
+    assert sum(agents[0].medium_link.drops.values()) == 1  # the bad CRC: its endpoint's
+    assert agents[0].signal[0][0] == 0.25 and agents[1].signal[0][0] == 0.5
+
+    rng = np.random.default_rng(7)
+    whole = [rx(int(rng.integers(0, 4)), 0.1) for _ in range(50)]
+    before = sum(group.drops.values()) + sum(
+        sum(a.medium_link.drops.values()) + a.medium_link.received for a in agents)
+    count = 3000
+    for _ in range(count):
+        kind = rng.integers(0, 3)
+        if kind == 0:
+            data = rng.bytes(int(rng.integers(0, 300)))
+        else:
+            data = bytearray(b"".join(whole[:int(rng.integers(1, 4))]))
+            for at in rng.integers(0, len(data), size=int(rng.integers(1, 4))):
+                data[at] = int(rng.integers(0, 256))
+            data = bytes(data[:int(rng.integers(1, len(data) + 1))]) if kind == 2 else \
+                bytes(data)
+        group.on_datagram("medium", data, peer, 0.0)
+    after = sum(group.drops.values()) + sum(
+        sum(a.medium_link.drops.values()) + a.medium_link.received for a in agents)
+    assert after - before >= count  # each datagram counted at least once somewhere
+    assert all(np.isfinite(r) for a in agents for r, _ in a.signal.values())
 
 
 @pytest.mark.parametrize("name", ["five-robots", "formation"])

@@ -328,3 +328,45 @@ def test_the_loop_counts_a_wake_up_later_than_it_asked_for_and_one_that_took_lon
         assert figures["worst_long_s"] == spent and figures["worst_late_s"] == late
     finally:
         stop()
+
+
+def test_frames_for_one_link_and_peer_are_bundled_into_datagrams_up_to_the_limit():
+    from chaoslink.transport import bundled
+
+    a, b, c = b"a" * 500, b"b" * 500, b"c" * 500
+    outgoing = [("chaos", a, None), ("vehicle", b"v1", None), ("chaos", b, None),
+                ("chaos", c, None), ("chaos", b"x", ("10.0.0.2", 5)), ("vehicle", b"v2", None),
+                ("chaos", b"y" * 2000, None)]
+    got = bundled(outgoing, {"chaos": 1400})
+    assert got == [("chaos", a + b, None),  # 1000 bytes; the third would make 1500
+                   ("vehicle", b"v1", None),  # links not bundling go as they are, in order
+                   ("chaos", c, None),
+                   ("chaos", b"x", ("10.0.0.2", 5)),  # another peer: its own datagram
+                   ("vehicle", b"v2", None),
+                   ("chaos", b"y" * 2000, None)]  # larger than the limit: alone
+    assert bundled(outgoing, {}) == outgoing
+
+
+def test_a_bundled_datagram_reaches_the_peer_whole_and_its_frames_decode_each():
+    """Real sockets: one send of a service's three frames for the same peer; the
+    receiver's endpoint cuts the datagram into its frames."""
+    from chaoslink.protocol import chaos_rx
+    from chaoslink.transport import BUNDLE, _send
+
+    receiver = UdpTransport(parse("udpin:127.0.0.1:0"))
+    sender = UdpTransport(parse(f"udpout:127.0.0.1:{receiver.port}"), bundle=BUNDLE)
+    try:
+        endpoint = Endpoint(250, 1)
+        frames = [endpoint.encode(chaos_rx(i, 1.0, 0.5 + i)) for i in range(3)]
+        _send({"chaos": sender}, [("chaos", f, None) for f in frames], {"chaos": BUNDLE})
+        deadline = time.monotonic() + 2.0
+        got = []
+        while not got and time.monotonic() < deadline:
+            got = receiver.read()
+            time.sleep(0.001)
+        assert len(got) == 1 and got[0][0] == b"".join(frames)
+        messages = Endpoint(1, 191).receive(got[0][0])
+        assert [(m.array_id, m.data[0]) for m in messages] == [(0, 0.5), (1, 1.5), (2, 2.5)]
+    finally:
+        receiver.close()
+        sender.close()
