@@ -199,17 +199,20 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
         return mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
 
     # the swarm's codec: pymavlink's messages and bytes, by the swarm's decode and pack
-    # paths (protocol.decode, protocol.Lean); one whole frame per datagram
+    # paths (protocol.decode, protocol.Lean); whole frames, bundled on the chaos link as
+    # the swarm bundles them (chaoslink.transport.bundled: a process of several agents)
     from chaoslink.protocol import (
         ChaosArray,
         GlobalPositionInt,
         LocalPositionNed,
         SetPositionTargetLocalNed,
+        split_frames,
     )
     from chaoslink.protocol import decode as decode_frame
+    from chaoslink.transport import BUNDLE, bundled
 
     def decode(mav, data):
-        return [decode_frame(data, mav)]
+        return [decode_frame(frame, mav) for frame in split_frames(data)[0]]
 
     if role == "plant":
         socks = [_bound(base_port + 10 * i) for i in range(count)]
@@ -271,9 +274,10 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                             tx[(m.array_id, round(m.time_usec / 50_000))] = m.data[0]
                         else:
                             fixes[(key.data, round(m.time_boot_ms / 50))] = m.lat
-            for i in range(count):
-                agents_sock.sendto(ChaosArray(
-                    k * 50_000, b"CL_RX", i, RX_DATA).pack(mav), addr[i])
+            replies = [("agents", ChaosArray(k * 50_000, b"CL_RX", i, RX_DATA).pack(mav),
+                        addr[i]) for i in range(count)]
+            for _, data, peer in bundled(replies, {"agents": BUNDLE}):
+                agents_sock.sendto(data, peer)
         print("cpu", time.process_time() - cpu, flush=True)
     elif "+" not in role:  # agentI: one agent, one process (the benchmark's limit)
         i = int(role[5:])
@@ -313,33 +317,46 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                     (chaos + 1) * 50_000, b"CL_TX", i, TX_DATA).pack(mav), medium_addr)
                 chaos += 1
         print("cpu", time.process_time() - cpu, flush=True)
-    else:  # agentI+K: agents I .. I+K-1, each its own identity and sockets, one loop
-        # (load.py's grouped limit; one agent keeps the loop above, byte for byte the
-        # benchmark's baseline: this one's bookkeeping cost one agent 5-6 %: a grouped limit
-        # that is if anything low)
+    else:  # agentI+K: agents I .. I+K-1, each its own identity and vehicle socket, one
+        # loop and one socket to the medium, as chaoslink.agent.AgentGroup (load.py's
+        # grouped limit; one agent keeps the loop above, byte for byte the benchmark's
+        # baseline: this one's bookkeeping cost one agent 5-6 %: a grouped limit that is if
+        # anything low)
         first, _, many = role[5:].partition("+")
-        agents = [_LimitAgent(i, base_port, medium_port, endpoint(i + 1), TX_DATA)
-                  for i in range(int(first), int(first) + int(many))]
+        medium = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        medium.bind((HOST, 0))
+        agents = {i: _LimitAgent(i, base_port, medium_port, endpoint(i + 1), TX_DATA, medium)
+                  for i in range(int(first), int(first) + int(many))}
         sel = selectors.DefaultSelector()
-        for agent in agents:
+        sel.register(medium, selectors.EVENT_READ, None)
+        for agent in agents.values():
             sel.register(agent.vehicle, selectors.EVENT_READ, agent)
-            sel.register(agent.medium, selectors.EVENT_READ, agent)
         cpu, warming, running = None, len(agents), len(agents)  # warming: not yet at 50
+        any_mav = next(iter(agents.values())).mav
         while running:
             woken = {}
             for key, _ in sel.select():
                 data, _ = key.fileobj.recvfrom(2048)
+                if key.data is None:  # the medium's: each frame for the agent it names
+                    for m in decode(any_mav, data):
+                        agent = woken[m.array_id] = agents[m.array_id]
+                        agent.on_message(m)
+                    continue
                 agent = woken[key.data.i] = key.data
                 for m in decode(agent.mav, data):
                     agent.on_message(m)
+            samples = []
             for agent in woken.values():  # as the one agent: after the wake-up's datagrams
                 before = agent.chaos
-                agent.advance(periods)
+                samples.extend(agent.advance(periods))
                 if before < 50 <= agent.chaos:
                     warming -= 1
                     if not warming:
                         cpu = time.process_time()
                 running -= before < periods <= agent.chaos
+            for _, data, _ in bundled([("medium", f, None) for f in samples],
+                                      {"medium": BUNDLE}):
+                medium.sendto(data, (HOST, medium_port))
         print("cpu", time.process_time() - cpu, flush=True)
 
 
@@ -347,7 +364,8 @@ class _LimitAgent:
     """One agent of the limit: as the swarm's agent, the setpoint of period k needs the
     position of t_k, the sample for t_(k+1) needs r_k, and the motion leads by one."""
 
-    def __init__(self, i: int, base_port: int, medium_port: int, mav, tx_data: list) -> None:
+    def __init__(self, i: int, base_port: int, medium_port: int, mav, tx_data: list,
+                 medium: socket.socket) -> None:
         from pymavlink.dialects.v20 import common as mavlink
 
         from chaoslink.protocol import ChaosArray, SetPositionTargetLocalNed
@@ -356,9 +374,8 @@ class _LimitAgent:
         self.ChaosArray, self.SetPositionTargetLocalNed = ChaosArray, SetPositionTargetLocalNed
         mav.srcComponent = 191
         self.vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.medium = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.medium = medium  # the group's one socket to the medium
         self.vehicle.bind((HOST, 0))
-        self.medium.bind((HOST, 0))
         self.vehicle_addr, self.medium_addr = (HOST, base_port + 10 * i), (HOST, medium_port)
         self.vehicle.sendto(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3).pack(mav),
                             self.vehicle_addr)
@@ -373,8 +390,10 @@ class _LimitAgent:
         elif m.get_type() == "DEBUG_FLOAT_ARRAY":
             self.signal.add(round(m.time_usec / 50_000))
 
-    def advance(self, periods: int) -> None:
+    def advance(self, periods: int) -> list[bytes]:
+        """The setpoints due, sent; the samples due, returned (the group bundles them)."""
         i, mav = self.i, self.mav
+        samples = []
         while self.motion < periods and self.motion in self.telemetry and \
                 self.motion <= self.chaos + 1:
             self.vehicle.sendto(self.SetPositionTargetLocalNed(
@@ -382,10 +401,10 @@ class _LimitAgent:
                 0.2, 0, 0, 0).pack(mav), self.vehicle_addr)
             self.motion += 1
         while self.chaos < periods and self.chaos in self.signal:
-            self.medium.sendto(self.ChaosArray(
-                (self.chaos + 1) * 50_000, b"CL_TX", i, self.tx_data).pack(mav),
-                self.medium_addr)
+            samples.append(self.ChaosArray(
+                (self.chaos + 1) * 50_000, b"CL_TX", i, self.tx_data).pack(mav))
             self.chaos += 1
+        return samples
 
 
 def _bound(port: int) -> socket.socket:

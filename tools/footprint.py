@@ -39,6 +39,7 @@ import gc
 import os
 import pickle
 import shutil
+import socket
 import subprocess
 import sys
 import tempfile
@@ -90,16 +91,19 @@ class _Limit:
         mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         # (its first two sends, at construction, go to the limit's ports, where nothing
         # listens when no benchmark runs)
-        self.agent = bench_swarm._LimitAgent(0, 26000, 26010, mav, bench_swarm.TX_DATA)
+        medium = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.agent = bench_swarm._LimitAgent(0, 26000, 26010, mav, bench_swarm.TX_DATA,
+                                             medium)
         self.agent.vehicle.close()
-        self.agent.medium.close()
+        medium.close()
         self.agent.vehicle = self.agent.medium = _Discard()
         self.mav, self.periods = mav, periods
         self.decode = decode  # the swarm's, as bench_swarm's limit decodes
 
     def on_datagram(self, link, data, peer, now):
         self.agent.on_message(self.decode(data, self.mav))
-        self.agent.advance(self.periods)
+        for sample in self.agent.advance(self.periods):  # (a process of one: each its own)
+            self.agent.medium.sendto(sample, self.agent.medium_addr)
 
     def on_timer(self, now):
         return None
