@@ -1078,8 +1078,8 @@ class AgentGroup:
 
     The group wakes several times a period, and most wake-ups concern a few of its
     agents: the ones whose datagrams came, or whose period is due. So it asks each agent
-    for its deadline, and what its ``idle`` waits on, only after that agent was served,
-    and serves an agent flying in real time on a wake-up only when its deadline has come
+    for its deadline, its passive links and what its ``idle`` waits on only after that
+    agent was served, and serves an agent flying in real time on a wake-up only when its deadline has come
     (its period: its link watches then run once a period, not on every wake-up of the
     group). Asking all of them on every wake-up, a group of 25 agents in a swarm of 50 at
     100 Hz spent 113-127 µs of CPU a period in ``deadline`` and ``passive``; 28-29 this
@@ -1138,7 +1138,10 @@ class AgentGroup:
     def _from_medium(self, data: bytes, peer, now: float):
         """Each frame of a datagram to the agent it names; what is not a whole frame for
         one of them is counted, by what it is, and goes no further."""
-        if not data or data[0] not in (0xFD, 0xFE):
+        if not data:
+            self.drops["empty"] += 1
+            return []
+        if data[0] not in (0xFD, 0xFE):
             self.drops["garbage"] += 1  # (bytes before the first frame: skipped)
         if len(data) > MAX_DATAGRAM:
             self.drops["oversized"] += 1

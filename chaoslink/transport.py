@@ -27,9 +27,9 @@ one call for the same peer go out in as few datagrams as fit ``bundle`` bytes ea
 (:func:`bundled`), as MAVLink over UDP allows (a receiver cuts a datagram into its
 frames). The chaos link does, between a process of several agents and the emulator: a
 period's samples, and its r's, were a datagram each, and a datagram costs a send, a
-receive and a wake-up's share (9 µs of CPU a frame on loopback here, 1.6 bundled by 25:
-``tools/load.py --codec``). The vehicle links do not: an autopilot is not ours to
-assume it of.
+receive and a share of a wake-up (about 9 µs of CPU a frame on loopback here, 2 bundled
+by 25: ``tools/load.py --limit`` prints both). The vehicle links do not: an autopilot
+is not ours to assume it of.
 """
 
 from __future__ import annotations

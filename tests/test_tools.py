@@ -36,6 +36,13 @@ def test_the_limit_reports_the_rate_and_every_part_s_cpu_per_period(per_process)
     assert sum(cpu.values()) <= 2.2 * 1e6 / rate, (cpu, rate)
 
 
+def test_the_datagram_costs_send_every_frame_both_ways_and_report_both():
+    """tools/load.py --limit's line on bundling: every frame of 25 comes back over
+    loopback, one a datagram and bundled, and each way has its CPU figure."""
+    alone, bundled = _tool("load").datagram_costs(frames=25, repeat=50)
+    assert alone > 0 and bundled > 0
+
+
 def test_parts_cpu_names_the_parts_by_their_command_lines_and_counts_their_cpu():
     bench = _tool("bench_swarm")
     burn = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.3: pass\n" \
