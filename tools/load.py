@@ -21,7 +21,9 @@ processes (``--per-process``), beside the swarm itself in lockstep with its agen
 the same two processes; medians of ``--repeats`` interleaved runs of ``--periods``
 periods per N, beside the periods per second real time at ``--rate`` needs (a swarm
 that cannot keep that pace even in lockstep, with no deadline to meet, cannot run in
-real time).
+real time); then what each of the five messages costs to pack and decode, and what a
+chaos frame costs over UDP on loopback one a datagram and bundled 25 to one (a process
+of 25 agents' samples, chaoslink.transport.bundled).
 """
 
 from __future__ import annotations
