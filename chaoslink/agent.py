@@ -89,7 +89,6 @@ from .estimator import sigma_one
 from .motion import ray_directions, repulsion
 from .protocol import (
     CHAOS_LIMIT,
-    MAX_DATAGRAM,
     PROBE,
     RX,
     Endpoint,
@@ -99,13 +98,13 @@ from .protocol import (
     chaos_target,
     chaos_tx,
     finite_values,
+    frames_of,
     interval_settled,
     plausible,
     probe,
     probe_intact,
     rebooted,
     signing_for,
-    split_frames,
     within_limit,
 )
 from .runs import load_scenario
@@ -1138,19 +1137,8 @@ class AgentGroup:
     def _from_medium(self, data: bytes, peer, now: float):
         """Each frame of a datagram to the agent it names; what is not a whole frame for
         one of them is counted, by what it is, and goes no further."""
-        if not data:
-            self.drops["empty"] += 1
-            return []
-        if data[0] not in (0xFD, 0xFE):
-            self.drops["garbage"] += 1  # (bytes before the first frame: skipped)
-        if len(data) > MAX_DATAGRAM:
-            self.drops["oversized"] += 1
-            return []
-        frames, rest = split_frames(data)
-        if rest:
-            self.drops["truncated"] += 1
         out = []
-        for frame in frames:
+        for frame in frames_of(data, self.drops):
             agent = self.agents.get(chaos_target(frame))
             if agent is None:
                 self.drops["not_ours"] += 1  # another message, or for an agent elsewhere

@@ -185,21 +185,8 @@ class Endpoint:
         :class:`Signing` first): what is cut short or corrupt never reaches into the
         next datagram.
         """
-        size = len(datagram)
-        if size > MAX_DATAGRAM:
-            self.drops["oversized"] += 1
-            return []
-        if not size:
-            self.drops["empty"] += 1
-            return []
-        if _whole_frame(datagram):
-            frames, rest = (datagram,), b""  # the usual datagram: one whole MAVLink 2 frame
-        else:
-            if datagram[0] not in (0xFD, 0xFE):
-                self.drops["garbage"] += 1  # bytes before the first start marker
-            frames, rest = split_frames(datagram)
         out = []
-        for frame in frames:
+        for frame in frames_of(datagram, self.drops):
             if self.signing is not None:
                 reason = self.signing.check(frame)
                 if reason is not None:
@@ -219,8 +206,6 @@ class Endpoint:
             if frame[0] == 0xFE:
                 self.mavlink1 += 1
             out.append(message)
-        if rest:
-            self.drops["truncated"] += 1
         self.received += len(out)
         return out
 
@@ -528,6 +513,25 @@ def _whole_frame(buffer: bytes) -> bool:
     """``buffer`` is exactly one MAVLink 2 frame, by its length field (and signature flag)."""
     return buffer[:1] == b"\xfd" and len(buffer) >= 3 and \
         len(buffer) == 12 + buffer[1] + (13 if buffer[2] & 0x01 else 0)
+
+
+def frames_of(datagram: bytes, drops: collections.Counter) -> list[bytes]:
+    """The whole frames of one datagram; what is not one is counted in ``drops`` by what
+    it is: ``oversized``, ``empty``, ``garbage`` (bytes before the first start marker),
+    ``truncated`` (a frame cut short at the end)."""
+    size = len(datagram)
+    if size > MAX_DATAGRAM:
+        drops["oversized"] += 1
+        return []
+    if not size:
+        drops["empty"] += 1
+        return []
+    if datagram[0] not in (0xFD, 0xFE):
+        drops["garbage"] += 1
+    frames, rest = split_frames(datagram)  # (the usual datagram, one whole frame: at once)
+    if rest:
+        drops["truncated"] += 1
+    return frames
 
 
 def split_frames(buffer: bytes) -> tuple[list[bytes], bytes]:
