@@ -926,8 +926,10 @@ class Agent:
         return self.signal[latest]
 
     def stats(self) -> dict:
-        """Real-time figures of this agent's chaos link (lockstep: none), and how often
-        the safety limits acted."""
+        """Real-time figures of this agent's chaos link (lockstep: none), how often the
+        safety limits and the failsafes acted, and what each of its links dropped, by
+        reason (its own endpoints' counts: what a group's shared chaos link could not
+        hand to any of its agents is the group's, :attr:`AgentGroup.drops`)."""
         lat = np.array(self.latency, dtype=np.float64)
         return {"periods": self.tick, "missed": self.missed, "unheld": self.unheld,
                 "overruns": self.overruns, "missed_ticks": self.missed_ticks.tolist(),
@@ -936,7 +938,9 @@ class Agent:
                 "safety": dict(self.guard.counts) if self.guard is not None else {},
                 "holds": self.holds, "mode_losses": self.mode_losses,
                 "vehicle_link_losses": self.vehicle_losses,
-                "vehicle_reboots": self.vehicle_reboots}
+                "vehicle_reboots": self.vehicle_reboots,
+                "drops": {"vehicle": dict(self.vehicle_link.drops),  # by reason, each link
+                          "medium": dict(self.medium_link.drops)}}
 
     def _period(self, k: int, telem: ex.Telemetry, ranges, signal, now: float | None = None):
         """Command, integrate, record, transmit: one exchange period from t_k (real time)."""
@@ -1242,6 +1246,7 @@ def main(argv: list[str] | None = None) -> int:
     scenario = load_scenario(args.scenario, json.loads(args.overrides))
     adapter = ADAPTERS[args.autopilot] if args.autopilot else None
     agents, files, transports = [], [], {}
+    group: AgentGroup | None = None
     stalls = Stalls() if args.realtime else None  # the process's: its first agent's stats
     try:
         for index, vehicle in zip(args.id, args.vehicle, strict=True):
@@ -1263,8 +1268,9 @@ def main(argv: list[str] | None = None) -> int:
         # batch policy in both clocks: an agent woken by the plant's or the emulator's
         # datagrams waits for it to finish sending them (in real time, the r's of a
         # period leave together, and the agents' clocks start together on r_0)
-        serve_process(AgentGroup(agents) if several else agents[0], transports, batch=True,
-                      stamps=args.realtime, stalls=stalls)
+        group = AgentGroup(agents) if several else None
+        serve_process(group or agents[0], transports, batch=True, stamps=args.realtime,
+                      stalls=stalls)
     except TransportError as exc:
         log.error("link lost: %s", exc)
         return 4
@@ -1289,6 +1295,8 @@ def main(argv: list[str] | None = None) -> int:
                 figures = agent.stats()
                 if stalls is not None and n == 0:
                     figures["stalls"] = {"agents": args.id, **stalls.figures()}
+                if group is not None and n == 0:  # the shared chaos link's: the process's
+                    figures["shared_medium"] = {"agents": args.id, "drops": dict(group.drops)}
                 Path(stats).write_text(json.dumps(figures), encoding="utf-8")
     for agent in agents:
         if agent.report is not None:  # --dry-run: what each would have done

@@ -285,6 +285,7 @@ def _swarm(args: argparse.Namespace) -> int:
     print(f"tlogs      {', '.join(channel['tlogs'])}")
     print(f"channel    {channel['periods']} periods, {lost} datagrams lost to emulated faults, "
           f"drops {channel['drops'] or 'none'}")
+    print(f"refused    by the plant and the agents: {_part_drops(channel['part_drops'])}")
     print(f"open it    {_rerun_command()} {result.recording}")
     for restart in channel["restarts"]:
         print(f"restarted  {restart['part']} at period {restart['period']} (it exited with "
@@ -297,6 +298,20 @@ def _swarm(args: argparse.Namespace) -> int:
         _print_deadlines(channel["realtime"])
     print(f"wall time  {result.wall_time:.1f} s ({channel['clock']})")
     return 0
+
+
+def _part_drops(drops: dict) -> str:
+    """What the plant's and the agents' links dropped (summary ``swarm.part_drops``),
+    where and by reason; ``none`` when nothing was."""
+    def reasons(counts: dict) -> str:
+        return ", ".join(f"{reason} {n}" for reason, n in sorted(counts.items()))
+
+    found = [f"plant vehicle {i}: {reasons(d)}" for i, d in drops["plant"].items() if d]
+    for i, links in enumerate(drops["agents"]):
+        found += [f"agent {i} {link} link: {reasons(d)}" for link, d in links.items() if d]
+    found += [f"agents {p['agents'][0]}-{p['agents'][-1]} shared medium link: "
+              f"{reasons(p['drops'])}" for p in drops["agent_processes"] if p["drops"]]
+    return "; ".join(found) or "none"
 
 
 def _print_deadlines(rt: dict) -> None:

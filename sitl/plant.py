@@ -938,7 +938,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="copters start on the ground and need MAV_CMD_NAV_TAKEOFF")
     parser.add_argument("--record", help="write positions to this .rrd part")
     parser.add_argument("--recording-id", default="")
-    parser.add_argument("--stats", help="real time: write the loop's stalls to this JSON "
+    parser.add_argument("--stats", help="write what each vehicle's link dropped, by reason, "
+                                        "and in real time the loop's stalls, to this JSON "
                                         "file when it ends")
     add_signing_arguments(parser)
     args = parser.parse_args(argv)
@@ -969,9 +970,12 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if recorder is not None:
             recorder.close()
-        if args.stats and stalls is not None:
+        if args.stats:
+            figures = {"drops": {str(v.index): dict(v.endpoint.drops) for v in plant.vehicles}}
+            if stalls is not None:
+                figures["stalls"] = stalls.figures()
             with open(args.stats, "w", encoding="utf-8") as handle:
-                json.dump({"stalls": stalls.figures()}, handle, indent=2)
+                json.dump(figures, handle, indent=2)
     return 0
 
 

@@ -570,6 +570,16 @@ def plant_stats(parts: Path) -> dict | None:
     return json.loads(path.read_text(encoding="utf-8")) if path.exists() else None
 
 
+def part_drops(agents: list[dict], plant: dict | None) -> dict:
+    """What the plant's and the agents' links dropped, by reason (the emulator's are
+    ``swarm.drops``): the plant's per vehicle it hosts, each agent's per link (a
+    restarted one: since its restart), and each agent process's shared chaos link (a
+    frame it could hand to none of its agents)."""
+    return {"plant": (plant or {}).get("drops", {}),
+            "agents": [a.get("drops", {}) for a in agents],
+            "agent_processes": [a["shared_medium"] for a in agents if "shared_medium" in a]}
+
+
 def realtime_figures(agents: list[dict], channel: dict, period: float,
                      plant: dict | None = None) -> dict:
     """Latency agent → medium → agent over every period of every agent, and deadlines
@@ -660,9 +670,11 @@ def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_
         {key: a.get(key, 0) for key in ("holds", "mode_losses", "vehicle_link_losses",
                                         "vehicle_reboots")}
         for a in agents]
+    plant = plant_stats(out / "parts")
+    summary["swarm"]["part_drops"] = part_drops(agents, plant)
     if options.realtime:
         summary["swarm"]["realtime"] = realtime_figures(
-            agents, channel, summary["exchange_period"], plant_stats(out / "parts"))
+            agents, channel, summary["exchange_period"], plant)
     (out / SUMMARY).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     if not options.keep_parts:
         shutil.rmtree(out / "parts", ignore_errors=True)

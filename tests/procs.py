@@ -66,3 +66,22 @@ def flown(tlog: Path) -> float:
         stamps.append(m.time_boot_ms)
     log.close()
     return (max(stamps) - min(stamps)) / 1e3 if stamps else 0.0
+
+
+def udp_ports(pid: int) -> list[int]:
+    """The local ports of the IPv4 UDP sockets process ``pid`` holds (its fds' socket
+    inodes looked up in /proc/net/udp)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = fd.readlink().name
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    ports = []
+    for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
+        fields = line.split()
+        if fields[9] in inodes:
+            ports.append(int(fields[1].split(":")[1], 16))
+    return sorted(ports)

@@ -213,6 +213,10 @@ def test_a_signed_swarm_of_real_processes_runs_and_signs_every_vehicle_frame(tmp
 
     summary = json.loads((out / "summary.json").read_text())
     assert summary["swarm"]["periods"] == 101 and not summary["swarm"]["drops"]
+    parts = summary["swarm"]["part_drops"]  # nothing the plant or an agent got was refused
+    assert list(parts["plant"]) == [str(i) for i in range(5)], parts
+    assert not any(parts["plant"].values()) and not parts["agent_processes"], parts
+    assert parts["agents"] == [{"vehicle": {}, "medium": {}}] * 5, parts
     log = mavutil.mavlink_connection(str(out / "vehicle-0.tlog"))
     log.mav.signing.secret_key = load_key(key)  # stock pymavlink checks each signature
     log.mav.signing.timestamp = 0

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from procs import children, part_name
+from procs import children, part_name, udp_ports
 from pymavlink import mavutil
 from rerun.chunk import RrdReader
 
@@ -436,6 +436,58 @@ def test_a_stalled_emulator_is_one_spell_of_missed_deadlines_of_every_agent(tmp_
     assert f"deadlines  {rt['missed_deadlines']} missed of {rt['periods']} periods" in stdout
     assert "(agents 0, 1, 2, 3, 4)" in stdout and "stalls     " in stdout
     assert "medium woke late" in stdout or "medium busy" in stdout
+
+
+def test_what_every_part_drops_is_counted_in_the_summary_by_part_and_reason(tmp_path):
+    """Garbage sent mid-flight to every UDP socket of the plant and of the agent processes
+    (two agents a process: two groups and agent 4 alone) is dropped and counted where it
+    came, and the summary says so: the plant's per vehicle, each agent's per link, each
+    group's shared chaos link; every datagram sent exactly once. The run goes on."""
+    process = subprocess.Popen([*CLI, "swarm", "static-five", "--realtime", "--time-scale",
+                                "2", "--duration", "12", "--exchange-period", "0.05",
+                                "--agents-per-process", "2", "--base-port", str(next(PORTS)),
+                                "--out", str(tmp_path), "--no-progress"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    garbage, count, sent = b"not a mavlink frame", 40, {}
+    try:
+        deadline = time.monotonic() + 120
+        while not (tmp_path / "vehicle-4.tlog").exists() or \
+                (tmp_path / "vehicle-4.tlog").stat().st_size < 5_000:
+            assert time.monotonic() < deadline and process.poll() is None, "did not start"
+            time.sleep(0.2)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            for pid in children(process.pid):
+                name = part_name(pid)
+                if name is None or name == "medium":
+                    continue
+                sent[name] = udp_ports(pid)
+                for port in sent[name]:
+                    for _ in range(count):
+                        sock.sendto(garbage, ("127.0.0.1", port))
+        stdout, stderr = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+    assert process.returncode == 0, stderr[-3000:]
+    # the plant: a socket per vehicle; agents 0-1 and 2-3: one a vehicle and the shared
+    # chaos link; agent 4: its two links
+    assert {k: len(v) for k, v in sent.items()} == {"plant": 5, "agent 0-1": 3,
+                                                   "agent 2-3": 3, "agent 4": 2}, sent
+    s = json.loads((tmp_path / "summary.json").read_text())
+    drops = s["swarm"]["part_drops"]
+    assert {i: d.get("garbage") for i, d in drops["plant"].items()} == \
+        {str(i): count for i in range(5)}
+    agents = drops["agents"]
+    assert [a["vehicle"].get("garbage") for a in agents] == [count] * 5
+    assert [a["medium"].get("garbage", 0) for a in agents] == [0, 0, 0, 0, count]
+    assert drops["agent_processes"] == [{"agents": [0, 1], "drops": {"garbage": count}},
+                                        {"agents": [2, 3], "drops": {"garbage": count}}]
+    assert not s["swarm"]["drops"]  # the emulator was sent none
+    assert s["swarm"]["realtime"]["periods"] == 5 * 240
+    assert f"plant vehicle 3: garbage {count}" in stdout  # and the launcher says so
+    assert f"agent 4 medium link: garbage {count}" in stdout
+    assert f"agents 2-3 shared medium link: garbage {count}" in stdout
 
 
 def test_children_do_not_outlive_a_killed_launcher(tmp_path):
