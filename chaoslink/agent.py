@@ -78,6 +78,7 @@ import time
 from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -120,6 +121,9 @@ from .wire import (
     scan_offset,
     sector_of_ray,
 )
+
+if TYPE_CHECKING:
+    from .recording import GroupPart
 
 log = logging.getLogger("chaoslink.agent")
 RETRY = 0.25  # s between repeats of an unanswered command or message
@@ -309,11 +313,16 @@ class Agent:
         the recording rows newer than anything in the tlog."""
         now = time.monotonic() if now is None else now
         part = self.part if batch else None
-        if self.tlog is not None and (now - self.tlog_written >= TLOG_EVERY or
-                                      part is not None and part.takes_rows(now)):
+        if now - self.tlog_written >= TLOG_EVERY or part is not None and part.takes_rows(now):
+            self.flush_tlog(now)
+        return part is not None and part.idle(now)
+
+    def flush_tlog(self, now: float) -> None:
+        """Write the tlog out (:meth:`idle`; a group's shared recording part: before it
+        takes its agents' rows)."""
+        if self.tlog is not None:
             self.tlog.flush()
             self.tlog_written = now
-        return part is not None and part.idle(now)
 
     def idle_due(self) -> float:
         """When :meth:`idle` may next have something to do (its tlog's or its
@@ -1088,8 +1097,10 @@ class AgentGroup:
     100 Hz spent 113-127 µs of CPU a period in ``deadline`` and ``passive``; 28-29 this
     way (``tools/phases.py --size 50``, interleaved), about 2 % of the group's CPU."""
 
-    def __init__(self, agents: list[Agent]) -> None:
+    def __init__(self, agents: list[Agent], part: GroupPart | None = None) -> None:
         self.agents = {agent.i: agent for agent in agents}
+        self.part = part  # the agents' one recording part, if they share one (its batches
+        # are the group's to send: chaoslink.recording.GroupPart)
         # the group's link names, made once (a wake-up handles dozens of datagrams)
         self.tags = {agent.i: {"vehicle": f"{agent.i}:vehicle", "medium": MEDIUM_LINK}
                      for agent in agents}
@@ -1170,9 +1181,16 @@ class AgentGroup:
         of CPU for 20 agents in a swarm of 40 at 100 Hz, more than a period; 5.8-8.3 ms
         with one a wake-up (``tools/phases.py``; a send costs 0.3-1 ms here, whatever its
         rows). One at a time, each waits a few wake-ups at most (a group wakes several
-        times a period)."""
+        times a period). With one part for all (``part``: a :class:`GroupPart`, as
+        ``chaoslink agent`` makes it) a batch is one send, and the group's: every agent's
+        tlog is written out first when the part takes its rows, as an agent alone does."""
         self._refresh()
         sent, now = False, time.monotonic()
+        if self.part is not None:
+            if self.part.takes_rows(now):  # the tlogs never behind the recording (Agent.idle)
+                for agent in self.agents.values():
+                    agent.flush_tlog(now)
+            sent = self.part.idle(now)
         for i, agent in self.agents.items():
             if now >= self.idle_due[i]:
                 self.served.add(i)
@@ -1187,7 +1205,7 @@ def _for_agent(template: str | None, index: int) -> str | None:
 def main(argv: list[str] | None = None) -> int:
     """``chaoslink agent``: the agent of one vehicle, or of several in one process (each
     ``--id`` with its own ``--vehicle``)."""
-    from .recording import AgentPart
+    from .recording import AgentPart, GroupPart
     from .transport import (
         BUNDLE,
         Stalls,
@@ -1214,7 +1232,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--time-scale", type=float, default=1.0)
     parser.add_argument("--autopilot", choices=sorted(ADAPTERS),
                         help="override the adapter chosen from HEARTBEAT")
-    parser.add_argument("--record", help="recording part ({id}: the agent index)")
+    parser.add_argument("--record", help="recording part ({id}: the agent index; several "
+                                         "agents share one, named by the first)")
     parser.add_argument("--recording-id", default="")
     parser.add_argument("--tlog", help="the vehicle link's telemetry log ({id}: the index)")
     parser.add_argument("--stats", help="write real-time figures (latency, missed) as JSON "
@@ -1249,12 +1268,17 @@ def main(argv: list[str] | None = None) -> int:
     group: AgentGroup | None = None
     stalls = Stalls() if args.realtime else None  # the process's: its first agent's stats
     try:
+        shared = None  # several agents: one recording part for all (GroupPart)
+        if several and args.record:
+            shared = GroupPart(_for_agent(args.record, args.id[0]), args.recording_id, args.id)
+            files.append(shared)
         for index, vehicle in zip(args.id, args.vehicle, strict=True):
             tlog_path = _for_agent(args.tlog, index)
             record = _for_agent(args.record, index)
             tlog = open(tlog_path, "ab") if tlog_path else None  # noqa: SIM115  flushed in idle()
-            part = AgentPart(record, args.recording_id, index) if record else None
-            files.extend(f for f in (part, tlog) if f is not None)
+            part = shared.member(index) if shared is not None else \
+                AgentPart(record, args.recording_id, index) if record else None
+            files.extend(f for f in (part if shared is None else None, tlog) if f is not None)
             agents.append(Agent(scenario, index, lockstep=not args.realtime,
                                 time_scale=args.time_scale, adapter=adapter, tlog=tlog,
                                 part=part, dry_run=args.dry_run,
@@ -1268,7 +1292,7 @@ def main(argv: list[str] | None = None) -> int:
         # batch policy in both clocks: an agent woken by the plant's or the emulator's
         # datagrams waits for it to finish sending them (in real time, the r's of a
         # period leave together, and the agents' clocks start together on r_0)
-        group = AgentGroup(agents) if several else None
+        group = AgentGroup(agents, shared) if several else None
         serve_process(group or agents[0], transports, batch=True, stamps=args.realtime,
                       stalls=stalls)
     except TransportError as exc:

@@ -21,8 +21,9 @@ The layout is a contract (tests and tools read it):
     events                          TextLog: detected link events
     __properties/chaoslink          run identity: scenario text, overrides, seed, ...
 
-A swarm's processes write compact parts instead (``raw/agent/<i>``, ``raw/plant``,
-``raw/external``, ``channel/raw/...``: :class:`Part`), which :func:`_columns` reads as
+A swarm's processes write compact parts instead (``raw/agent/<i>``, ``raw/agents/<i>``
+for a process of several agents, ``raw/plant``, ``raw/external``, ``channel/raw/...``:
+:class:`Part`), which :func:`_columns` reads as
 the layout and :func:`merge_parts` writes out as it.
 
 Timeline ``sim_time`` is a duration timeline (1 simulation unit = 1 s), written in
@@ -491,6 +492,7 @@ class ChannelPart(Part):
 RAW_GAINS, RAW_STATS = "channel/raw/gains", "channel/raw/stats"
 # the plant's and the agents' compact parts: read back as the layout's entities (_columns)
 RAW_PLANT, RAW_EXTERNAL, RAW_AGENT = "raw/plant", "raw/external", "raw/agent"
+RAW_AGENTS = "raw/agents"  # a process's agents in one part: raw/agents/<its first>
 
 
 def _indexed(p: np.ndarray, indices: list[int] | None) -> np.ndarray:
@@ -541,6 +543,114 @@ class AgentPart(Part):
 
     def events(self, events: list[dict]) -> None:
         event_columns(self.rec, events)
+
+
+class GroupPart(Part):
+    """The agents of one process in one part: one stream, one file and one send a batch
+    for all of them (:meth:`member` is each agent's :class:`AgentPart` face: add, events,
+    and the batch policy, which is the group's).
+
+    A part per agent cost a process of 25 agents 25 streams (150 of Rerun's threads)
+    and 25 sends a batch, each a fixed 0.3-1 ms of its loop's CPU (the group's ``idle``,
+    ``tools/phases.py``). Here a batch is one wide entity, ``raw/agents/<first>``: per
+    sample time the width of an agent's slot, then per agent in ``indices`` order its
+    slot (its index, x, σ, ρ), NaN for an agent
+    with no row at that time (none of its values can be: an agent stops on a non-finite
+    state). :func:`_compact_layout` reads it back as each agent's entities, as it reads
+    ``raw/agent/<i>``. The agents of a group sample at the same times; a batch leaves
+    the newest time behind until every agent has its row there (or the part closes)."""
+
+    def __init__(self, path, recording_id, indices: list[int], **kw) -> None:
+        super().__init__(path, recording_id, **kw)
+        self.indices = list(indices)
+        self.slots = {index: k for k, index in enumerate(self.indices)}
+        self.at: dict[float, np.ndarray] = {}  # sample time → its row of self.rows
+        self.filled: dict[float, int] = {}  # sample time → how many agents have it
+
+    def member(self, index: int) -> _Member:
+        return _Member(self, index)
+
+    def put(self, index: int, t: float, x: np.ndarray, sigma: float, rho: float) -> None:
+        row = self.at.get(t)
+        if row is None:
+            width = 1 + len(x) + 2
+            row = np.full((len(self.indices), width), np.nan)
+            row[:, 0] = self.indices
+            self.at[t], self.filled[t] = row, 0
+            self.add(t, row)
+        k = self.slots[index]
+        if np.isnan(row[k, -1]):
+            self.filled[t] += 1
+        row[k, 1:-2], row[k, -2], row[k, -1] = x, sigma, rho
+
+    def _batch(self, *, whole: bool = True) -> None:
+        if not self.rows:
+            return
+        last = self.rows[-1][0]
+        keep = [] if whole or self.filled[last] == len(self.indices) else [self.rows.pop()]
+        if self.rows:
+            t = np.array([row[0] for row in self.rows], dtype=float)
+            slots = np.stack([row[1] for row in self.rows])  # (T, agents, slot width)
+            values = np.column_stack([np.full(len(t), float(slots.shape[2])),
+                                      slots.reshape(len(t), -1)])
+            for row in self.rows:
+                del self.at[row[0]], self.filled[row[0]]
+            self.pending.extend(self.sends(t, values))
+            self.pending.append(None)  # the batch's end
+        self.rows = keep
+        self.oldest = time.monotonic() if keep else None
+
+    def idle(self, now: float | None = None) -> bool:
+        if self.takes_rows(now):
+            self._batch(whole=False)
+        if not self.pending:
+            return False
+        self._send_one()
+        return True
+
+    def sends(self, t, values):
+        return [(_wide, f"{RAW_AGENTS}/{self.indices[0]}", t,
+                 np.asarray(values, dtype=np.float64))]
+
+    def warm(self, *row: Any) -> None:
+        if type(self) in _WARMED:
+            return
+        t, x, sigma, rho = row
+        slots = np.zeros((len(self.indices), 1 + len(x) + 2))
+        slots[:, 1:-2], slots[:, -2], slots[:, -1] = x, sigma, rho
+        super().warm(t, np.concatenate([[float(slots.shape[1])], slots.reshape(-1)]))
+
+    def events(self, events: list[dict]) -> None:
+        event_columns(self.rec, events)
+
+
+class _Member:
+    """One agent's face of its group's :class:`GroupPart` (what :class:`AgentPart` is
+    to an agent alone): its rows and events go to the group's part. The batches are the
+    group's to send (``chaoslink.agent.AgentGroup`` runs the part's ``idle``, after
+    writing out its agents' tlogs); to its agent a member has none due. Closing is the
+    group's too (once, by its owner)."""
+
+    def __init__(self, group: GroupPart, index: int) -> None:
+        self.group, self.index = group, index
+
+    def add(self, t: float, x, sigma: float, rho: float) -> None:
+        self.group.put(self.index, t, x, sigma, rho)
+
+    def events(self, events: list[dict]) -> None:
+        self.group.events(events)
+
+    def warm(self, *row: Any) -> None:
+        self.group.warm(*row)
+
+    def due_at(self) -> float:
+        return math.inf
+
+    def takes_rows(self, now: float | None = None) -> bool:
+        return False
+
+    def idle(self, now: float | None = None) -> bool:
+        return False
 
 
 def merge_parts(path: Path, recording_id: str, scenario: Any, parts: list[Path],
@@ -666,7 +776,8 @@ def _add_layout(columns: dict, layout: dict[str, tuple[np.ndarray, np.ndarray]])
 
 def _compact_layout(columns: dict) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """The layout's scalar entities that the compact parts (``raw/agent/<i>``,
-    ``raw/plant``, ``raw/external``) hold: ``{entity: (times ns, values)}``."""
+    ``raw/agents/<i>``, ``raw/plant``, ``raw/external``) hold: ``{entity: (times ns,
+    values)}``."""
     out = {}
     for entity in columns:
         if entity.startswith(f"/{RAW_AGENT}/"):
@@ -676,6 +787,17 @@ def _compact_layout(columns: dict) -> dict[str, tuple[np.ndarray, np.ndarray]]:
                 out[f"/vehicles/{i}/oscillator/x{k + 1}"] = (times, values[:, k])
             out[f"/vehicles/{i}/sigma"] = (times, values[:, -2])
             out[f"/vehicles/{i}/rho"] = (times, values[:, -1])
+        elif entity.startswith(f"/{RAW_AGENTS}/"):
+            times, values = _wide_series(columns, entity)
+            width = int(values[0, 0]) if len(values) else 1  # of one agent's slot
+            rows = values[:, 1:].reshape(len(times), -1, width)
+            for k in range(rows.shape[1]):
+                has = np.isfinite(rows[:, k, -1])
+                i = int(rows[0, k, 0])
+                for d in range(rows.shape[2] - 3):
+                    out[f"/vehicles/{i}/oscillator/x{d + 1}"] = (times[has], rows[has, k, 1 + d])
+                out[f"/vehicles/{i}/sigma"] = (times[has], rows[has, k, -2])
+                out[f"/vehicles/{i}/rho"] = (times[has], rows[has, k, -1])
         elif entity in (f"/{RAW_PLANT}", f"/{RAW_EXTERNAL}"):
             times, indices, p = _positions(columns, entity)
             for column, i in enumerate(indices):

@@ -126,6 +126,50 @@ def test_a_part_goes_on_in_a_new_file_every_rotate_batches_and_loses_no_row(tmp_
     np.testing.assert_allclose(sigma, 1.0 + times)
 
 
+def test_a_process_of_agents_writes_one_part_one_send_a_batch_and_every_row_reads_back(
+        tmp_path):
+    """chaoslink.recording.GroupPart: three agents' rows in one file under one entity, a
+    batch one send; the newest sample time waits until every agent has its row there
+    (or the part closes); an agent without a row at some time reads back without it; the
+    values come back bit for bit."""
+    from rerun.chunk import RrdReader
+
+    from chaoslink.recording import GroupPart, _columns, _series, _stored_columns
+
+    group = GroupPart(tmp_path / "agent-4.rrd", "rid-p", [4, 7, 9], batch=1000, max_age=0.0)
+    members = {i: group.member(i) for i in (4, 7, 9)}
+    rng = np.random.default_rng(3)
+    rows = {(i, k): (rng.normal(size=3), float(rng.uniform(1, 40)), float(rng.normal()))
+            for i in (4, 7, 9) for k in range(6)}
+    del rows[7, 2]  # agent 7 has no row at t = 0.2
+    sends = []
+    group.rec.send_columns = lambda *a, **kw: sends.append(a[0]) or \
+        type(group.rec).send_columns(group.rec, *a, **kw)
+    for k in range(6):
+        for i in (4, 7, 9):
+            if (i, k) in rows:
+                members[i].add(k * 0.1, *rows[i, k])
+                if i == 7 and k == 5:  # agents 4 and 7 have t = 0.5, 9 not yet
+                    assert members[i].idle() is False and members[i].due_at() == np.inf
+                    assert group.idle() and sends == ["raw/agents/4"]
+                    assert [t for t, _ in group.rows] == [0.5]  # left for agent 9
+    group.close()
+    assert sends == ["raw/agents/4"] * 2 and [p.name for p in group.files] == ["agent-4.rrd"]
+    chunks = RrdReader(str(group.path)).stream().to_chunks()
+    assert set(_stored_columns(chunks)) == {"/raw/agents/4"}
+    columns = _columns(chunks)
+    for i in (4, 7, 9):
+        ks = [k for k in range(6) if (i, k) in rows]
+        t, sigma = _series(columns, f"/vehicles/{i}/sigma", tmp_path)
+        assert list(t) == [round(k * 0.1 * 1e9) for k in ks]
+        assert list(sigma) == [rows[i, k][1] for k in ks]
+        _, rho = _series(columns, f"/vehicles/{i}/rho", tmp_path)
+        assert list(rho) == [rows[i, k][2] for k in ks]
+        for d in range(3):
+            _, x = _series(columns, f"/vehicles/{i}/oscillator/x{d + 1}", tmp_path)
+            assert list(x) == [rows[i, k][0][d] for k in ks]
+
+
 KILLED_PART = """
 import os, signal, sys, time
 import numpy as np
