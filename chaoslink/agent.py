@@ -53,10 +53,16 @@ one chain; only the order of the datagrams changes.
 In real time every agent's sample for t_(k+1) is due at the same t_k, and the emulator
 relays r once the last of them is in: the sample goes out first. The chaos half of period
 k is computed when r_k comes (before t_k, on copies of the state), and at t_k the agent
-sends that sample alone; the period's record and setpoint follow on the next turn of
-its loop. What is computed is what it would be all at t_k (a late r_k is used at t_k,
-as before). On two cores with twenty agents the difference is the emulator's wait for
-the last sample: twenty agents' whole periods before, twenty sends now.
+sends that sample alone; the period's record and setpoint follow on its loop's next
+wake-up, the one r_(k+1) brings (or half a period after t_k, if r is that late). What is
+computed is what it would be all at t_k (a late r_k is used at t_k, as before), from
+the telemetry of t_k. On two cores with twenty agents, each its own process, the
+difference is the emulator's wait for the last sample: twenty agents' whole periods
+before, twenty sends now. (The rest on the loop's next turn at once, as it was at
+first, kept each agent's wake-up at t_k as long as before: the agents' samples went
+out spread over 2.5-3.8 ms of a period, median, most of their latency. Agents sharing
+a process (:class:`AgentGroup`) send a period's samples as one datagram before any
+rest, and do the rests at once.)
 
 In real time an r that is late or lost is replaced by the latest one (zero-order hold)
 for at most ``exchange.HOLD_TIME`` time units; beyond it the period has no r (r = 0):
@@ -252,6 +258,7 @@ class Agent:
         # docstring)
         self.ahead: tuple | None = None
         self.rest: tuple | None = None
+        self.rest_waits = True  # for the loop's next wake-up (AgentGroup: False)
         self.samples = Samples()
         self.keep_samples = keep_samples  # a process writes them to its part instead
         K.warm(self.setup, plant=False)
@@ -266,7 +273,9 @@ class Agent:
 
     def deadline(self) -> float:
         if self.rest is not None and self.state == "flying":
-            return -math.inf  # the rest of a period whose sample just went out: now
+            # the rest of a period whose sample just went out: on the next wake-up (r's),
+            # half a period at the latest (module docstring); in a group, at once
+            return self._wall_of(self.rest[0]) + self.grace if self.rest_waits else -math.inf
         if self.state == "flying" and not self.lockstep and self.started_wall is not None:
             due = self._wall_of(self.tick)
             return min(self.next_retry, due if self.tick in self.signal else due + self.grace)
@@ -1099,6 +1108,11 @@ class AgentGroup:
 
     def __init__(self, agents: list[Agent], part: GroupPart | None = None) -> None:
         self.agents = {agent.i: agent for agent in agents}
+        for agent in agents:
+            # a period's samples leave together (one datagram) before any agent's rest:
+            # the rests right after them, not all with the r's (one long wake-up instead
+            # of two: the group's longest went from 5-12 to 6-27 ms, tools/phases.py)
+            agent.rest_waits = False
         self.part = part  # the agents' one recording part, if they share one (its batches
         # are the group's to send: chaoslink.recording.GroupPart)
         # the group's link names, made once (a wake-up handles dozens of datagrams)
