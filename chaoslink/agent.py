@@ -60,7 +60,8 @@ the telemetry of t_k. On two cores with twenty agents, each its own process, the
 difference is the emulator's wait for the last sample: twenty agents' whole periods
 before, twenty sends now. (The rest on the loop's next turn at once, as it was at
 first, kept each agent's wake-up at t_k as long as before: the agents' samples went
-out spread over 2.5-3.8 ms of a period, median, most of their latency. Agents sharing
+out spread over 2.5-3.8 ms of a period, median, most of their latency: 20 agents at
+100 Hz, read from their latencies of 20 s runs. Agents sharing
 a process (:class:`AgentGroup`) send a period's samples as one datagram before any
 rest, and do the rests at once.)
 
@@ -1288,11 +1289,16 @@ def main(argv: list[str] | None = None) -> int:
             files.append(shared)
         for index, vehicle in zip(args.id, args.vehicle, strict=True):
             tlog_path = _for_agent(args.tlog, index)
-            record = _for_agent(args.record, index)
             tlog = open(tlog_path, "ab") if tlog_path else None  # noqa: SIM115  flushed in idle()
-            part = shared.member(index) if shared is not None else \
-                AgentPart(record, args.recording_id, index) if record else None
-            files.extend(f for f in (part if shared is None else None, tlog) if f is not None)
+            if shared is not None:
+                part = shared.member(index)  # (the shared part is closed once, in files)
+            elif args.record:
+                part = AgentPart(_for_agent(args.record, index), args.recording_id, index)
+                files.append(part)
+            else:
+                part = None
+            if tlog is not None:
+                files.append(tlog)
             agents.append(Agent(scenario, index, lockstep=not args.realtime,
                                 time_scale=args.time_scale, adapter=adapter, tlog=tlog,
                                 part=part, dry_run=args.dry_run,

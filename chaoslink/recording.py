@@ -550,13 +550,12 @@ class GroupPart(Part):
     for all of them (:meth:`member` is each agent's :class:`AgentPart` face: add, events,
     and the batch policy, which is the group's).
 
-    A part per agent cost a process of 25 agents 25 streams (150 of Rerun's threads)
+    A part per agent cost a process of 25 agents 25 streams (81 threads in the process)
     and 25 sends a batch, each a fixed 0.3-1 ms of its loop's CPU (the group's ``idle``,
     ``tools/phases.py``). Here a batch is one wide entity, ``raw/agents/<first>``: per
     sample time the width of an agent's slot, then per agent in ``indices`` order its
-    slot (its index, x, σ, ρ), NaN for an agent
-    with no row at that time (none of its values can be: an agent stops on a non-finite
-    state). :func:`_compact_layout` reads it back as each agent's entities, as it reads
+    slot (its index, x, σ, ρ), NaN for an agent with no row at that time (none of its
+    values can be: an agent stops on a non-finite state). :func:`_compact_layout` reads it back as each agent's entities, as it reads
     ``raw/agent/<i>``. The agents of a group sample at the same times; a batch leaves
     the newest time behind until every agent has its row there (or the part closes)."""
 
@@ -571,17 +570,17 @@ class GroupPart(Part):
         return _Member(self, index)
 
     def put(self, index: int, t: float, x: np.ndarray, sigma: float, rho: float) -> None:
-        row = self.at.get(t)
-        if row is None:
-            width = 1 + len(x) + 2
-            row = np.full((len(self.indices), width), np.nan)
+        k, row = self.slots[index], self.at.get(t)
+        new = row is None
+        if new:
+            row = np.full((len(self.indices), 1 + len(x) + 2), np.nan)
             row[:, 0] = self.indices
             self.at[t], self.filled[t] = row, 0
-            self.add(t, row)
-        k = self.slots[index]
         if np.isnan(row[k, -1]):
             self.filled[t] += 1
         row[k, 1:-2], row[k, -2], row[k, -1] = x, sigma, rho
+        if new:  # last: with no idle time at all, add() flushes (this row with it)
+            self.add(t, row)
 
     def _batch(self, *, whole: bool = True) -> None:
         if not self.rows:

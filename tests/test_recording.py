@@ -170,6 +170,25 @@ def test_a_process_of_agents_writes_one_part_one_send_a_batch_and_every_row_read
             assert list(x) == [rows[i, k][0][d] for k in ks]
 
 
+def test_a_process_of_agents_that_never_idles_still_loses_no_row(tmp_path):
+    """With no idle time at all a part flushes itself at four batches of rows (Part.add),
+    possibly between two agents' rows of one time: each agent's rows all read back."""
+    from rerun.chunk import RrdReader
+
+    from chaoslink.recording import GroupPart, _columns, _series
+
+    group = GroupPart(tmp_path / "agent-0.rrd", "rid-n", [0, 1, 2], batch=2)
+    for k in range(20):
+        for i in (0, 1, 2):
+            group.member(i).add(k * 0.5, np.array([k, i, 0.0]), 1.0 + k, float(i))
+    group.close()
+    columns = _columns(RrdReader(str(group.path)).stream().to_chunks())
+    for i in (0, 1, 2):
+        t, sigma = _series(columns, f"/vehicles/{i}/sigma", tmp_path)
+        assert list(t) == [round(k * 0.5e9) for k in range(20)]
+        assert list(sigma) == [1.0 + k for k in range(20)]
+
+
 KILLED_PART = """
 import os, signal, sys, time
 import numpy as np
