@@ -234,10 +234,17 @@ def test_the_phases_tool_times_every_process_s_loop_from_outside():
     lines = out.stdout.splitlines()
     header = lines[2].split()
     assert header[:3] == ["process", "all", "on_datagram"] and header[-1] == "worst"
-    rows = {}
-    for line in lines[3:]:
+    rows, end = {}, lines.index("")
+    for line in lines[3:end]:
         cells = line.replace("(", " ").replace(")", " ").split()
         rows.setdefault(cells[0], []).append([float(c) for c in cells[1:]])
+    threads = {}  # and what each process holds: an agent process's one recording part
+    for line in lines[end + 2:]:  # (chaoslink.recording.GroupPart) starts no threads of
+        kind, held, _, mb, _ = line.split()  # its agents' own: no more than the plant
+        threads.setdefault(kind, []).append(int(held))
+        assert float(mb) > 10, out.stdout
+    assert sorted(threads) == ["AgentGroup", "Medium", "Plant"], out.stdout
+    assert max(threads["AgentGroup"]) <= threads["Plant"][0], out.stdout
     assert sorted((k, len(v)) for k, v in rows.items()) == \
         [("AgentGroup", 2), ("Medium", 1), ("Plant", 1)], out.stdout
     for kind, got in rows.items():

@@ -17,6 +17,7 @@ children (they inherit it), so ``--root`` runs another checkout's code the same 
 ``git worktree``): the same figures for the commit before a change, side by side when
 interleaved by hand. The wrappers cost a little of their own (about 1 µs a call); the
 phases' shares are what to compare, and the totals only between runs of this tool.
+Below the table: each process's threads and resident memory as its loop ended.
 """
 
 from __future__ import annotations
@@ -64,6 +65,17 @@ class Timed:
         return getattr(self._target, name)
 
 
+def _footprint() -> dict:
+    """This process's threads and resident memory (Linux /proc), as its loop ends."""
+    try:
+        status = dict(line.split(":", 1) for line in
+                      Path("/proc/self/status").read_text().splitlines() if ":" in line)
+        return {"threads": int(status["Threads"]),
+                "rss_mb": int(status["VmRSS"].split()[0]) / 1024}
+    except (OSError, KeyError, ValueError):
+        return {}
+
+
 def install(transport_module, out: Path) -> None:
     """Time every ``serve`` loop started from now on (in this process and its forks);
     each writes ``out/<kind>-<pid>.json`` when it ends."""
@@ -93,7 +105,7 @@ def install(transport_module, out: Path) -> None:
             kind = type(service).__name__
             (out / f"{kind}-{os.getpid()}.json").write_text(json.dumps({
                 "kind": kind, "total": time.thread_time() - started, "worst": worst[0],
-                "spent": spent, "calls": calls}))
+                "spent": spent, "calls": calls, **_footprint()}))
 
     transport_module.serve = timed_serve
 
@@ -130,12 +142,16 @@ def main() -> int:
     names = SERVICE + LINK
     print(f"{'process':<12} {'all':>6} " + " ".join(f"{n:>14}" for n in names) +
           f" {'worst':>6}")
-    for path in sorted(out.glob("*.json")):
-        got = json.loads(path.read_text())
+    loops = [json.loads(path.read_text()) for path in sorted(out.glob("*.json"))]
+    for got in loops:
         cells = [f"{got['spent'].get(n, 0) / periods * 1e6:>6.0f} "
                  f"({got['calls'].get(n, 0) / periods:>5.1f})" for n in names]
         print(f"{got['kind']:<12} {got['total'] / periods * 1e6:>6.0f} " + " ".join(cells) +
               f" {got['worst'] * 1e3:>6.2f}")
+    print("\nthreads and resident memory of each process as its loop ended:")
+    for got in loops:
+        if "threads" in got:
+            print(f"{got['kind']:<12} {got['threads']:>4} threads {got['rss_mb']:>8.1f} MB")
     return 0
 
 
