@@ -61,9 +61,9 @@ difference is the emulator's wait for the last sample: twenty agents' whole peri
 before, twenty sends now. (The rest on the loop's next turn at once, as it was at
 first, kept each agent's wake-up at t_k as long as before: the agents' samples went
 out spread over 2.5-3.8 ms of a period, median, most of their latency: 20 agents at
-100 Hz, read from their latencies of 20 s runs. Agents sharing
-a process (:class:`AgentGroup`) send a period's samples as one datagram before any
-rest, and do the rests at once.)
+100 Hz, read from their latencies of 20 s runs. Agents sharing a process
+(:class:`AgentGroup`) send a period's samples as one datagram before any rest, and do
+the rests at once.)
 
 In real time an r that is late or lost is replaced by the latest one (zero-order hold)
 for at most ``exchange.HOLD_TIME`` time units; beyond it the period has no r (r = 0):
@@ -1101,9 +1101,9 @@ class AgentGroup:
     The group wakes several times a period, and most wake-ups concern a few of its
     agents: the ones whose datagrams came, or whose period is due. So it asks each agent
     for its deadline, its passive links and what its ``idle`` waits on only after that
-    agent was served, and serves an agent flying in real time on a wake-up only when its deadline has come
-    (its period: its link watches then run once a period, not on every wake-up of the
-    group). Asking all of them on every wake-up, a group of 25 agents in a swarm of 50 at
+    agent was served, and serves an agent flying in real time on a wake-up only when its
+    deadline has come (its period: its link watches then run once a period, not on every
+    wake-up of the group). Asking all of them on every wake-up, a group of 25 agents in a swarm of 50 at
     100 Hz spent 113-127 µs of CPU a period in ``deadline`` and ``passive``; 28-29 this
     way (``tools/phases.py --size 50``, interleaved), about 2 % of the group's CPU."""
 

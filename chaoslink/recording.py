@@ -555,9 +555,10 @@ class GroupPart(Part):
     ``tools/phases.py``). Here a batch is one wide entity, ``raw/agents/<first>``: per
     sample time the width of an agent's slot, then per agent in ``indices`` order its
     slot (its index, x, σ, ρ), NaN for an agent with no row at that time (none of its
-    values can be: an agent stops on a non-finite state). :func:`_compact_layout` reads it back as each agent's entities, as it reads
-    ``raw/agent/<i>``. The agents of a group sample at the same times; a batch leaves
-    the newest time behind until every agent has its row there (or the part closes)."""
+    values can be: an agent stops on a non-finite state). :func:`_compact_layout` reads
+    it back as each agent's entities, as it reads ``raw/agent/<i>``. The agents of a
+    group sample at the same times; a batch leaves the newest time behind until every
+    agent has its row there (or the part closes)."""
 
     def __init__(self, path, recording_id, indices: list[int], **kw) -> None:
         super().__init__(path, recording_id, **kw)
