@@ -13,10 +13,17 @@ asks for it, it relays the broadcast σ_j and the bearings φ_ij (a bearing sens
 every agent's CL_TX and every vehicle's position stamped t_k have arrived; lost
 datagrams are asked for again (MAV_CMD_REQUEST_MESSAGE to a vehicle; an agent repeats
 CL_TX until its CL_RX arrives), so a run is deterministic and as fast as the machine.
-**Real time** (``--realtime``): a timer fires every period / time_scale; whatever
-arrived last is used (zero-order hold, for at most ``exchange.HOLD_TIME``: an agent
-silent for longer contributes H = 0, as a radio that is off), late or lost messages
-are not waited for.
+**Real time** (``--realtime``): period k is relayed as soon as every agent's sample
+for it is in, or half a period after the first came; a missing sample is held (zero-order
+hold, for at most ``exchange.HOLD_TIME``: an agent silent for longer contributes H = 0,
+as a radio that is off), late or lost messages are not waited for. Positions stream at
+``position_rate`` (``--position-rate``, 20 Hz by default, never faster than the exchange)
+and each is dead-reckoned with its own velocity to the moment r is computed: a telemetry
+radio carries 20 Hz of GLOBAL_POSITION_INT per vehicle where 100 Hz would fill it, and
+a fix 0-50 ms old, so carried on, is nearer the truth (within ½ a_max Δt², 1.25 mm at
+1 m/s² and 50 ms) than the latest one used as it is (off by v Δt, 2 cm at 2 m/s and
+10 ms). A fix is carried on for two intervals at most: a vehicle silent for longer is
+held where that leaves it (its failsafe brakes it).
 
 **Faults** are seeded per link and period, so a faulty lockstep run is repeatable: an
 uplink loss holds that agent's last H, a downlink loss holds the agent's last r, a
@@ -61,6 +68,8 @@ MEDIUM_SYSID = 250
 RETRY = 0.2  # s before a missing vehicle position is requested again
 STALL_REPORT = 5.0  # s a lockstep period waits before the log says what for
 STREAM_QUIET = 1.0  # s without a position from a subscribed vehicle: asked for them again
+POSITION_RATE = 20.0  # Hz of vehicle time: real time's positions (the module docstring)
+RECKON_INTERVALS = 2  # a fix is dead-reckoned for at most this many position intervals
 UNWANTED = tuple((m, -1.0) for m in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                                      mavlink.MAVLINK_MSG_ID_ATTITUDE,
                                      mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE))
@@ -116,6 +125,7 @@ class Medium:
     recorder: object | None = None
     key: bytes | None = None  # MAVLink 2 signing of every link (see chaoslink.protocol)
     clock: object | None = None  # wall clock for the signatures' timestamps
+    position_rate: float = POSITION_RATE  # Hz, real time (lockstep: every period)
 
     def __post_init__(self) -> None:
         sc = self.scenario
@@ -123,6 +133,12 @@ class Medium:
         self.count = sc.n_agents
         self.k_ex = max(1, self.setup.exchange_every or 1)
         self.period = self.k_ex * sc.dt
+        if not (math.isfinite(self.position_rate) and self.position_rate > 0):
+            raise ValueError(f"position rate must be a positive number of Hz, got "
+                             f"{self.position_rate!r}")
+        # s of vehicle time between the positions asked for (the module docstring)
+        self.position_interval = self.period if self.lockstep else \
+            max(self.period, 1.0 / self.position_rate)
         self.ticks_total = self.setup.n_steps // self.k_ex
         self.rec_ticks = max(1, self.setup.record_every // self.k_ex)
         self.relaying = self.setup.kind == "formation" or sc.identification is not None
@@ -139,6 +155,9 @@ class Medium:
         self.h: dict[tuple[int, int], tuple[float, float]] = {}
         self.positions: dict[tuple[int, int], np.ndarray] = {}
         self.latest_position: dict[int, np.ndarray] = {}
+        # real time: each vehicle's latest velocity (east, north m/s) and when its fix came
+        self.velocity_en = np.zeros((self.count, 2))
+        self.fix_wall = np.zeros(self.count)
         # what each vehicle has acknowledged (_hello): 0 nothing, 1 the positions' stream,
         # 2 that too and the unwanted streams off
         self.subscribed = [0] * self.count
@@ -331,6 +350,8 @@ class Medium:
         tick = round(message.time_boot_ms / (self.period * 1e3))
         self.latest_position[index] = fix
         if not self.lockstep:
+            self.velocity_en[index] = (message.vy / 100.0, message.vx / 100.0)  # cm/s NED
+            self.fix_wall[index] = self.now  # (the kernel's arrival stamp: serve's)
             seen = self.fix_seen[index]
             if seen is not None and rebooted(seen[0], message.time_boot_ms):
                 self.vehicle_reboots += 1
@@ -401,7 +422,7 @@ class Medium:
             if len(self.latest_position) < self.count:
                 continue  # no fix from some vehicle yet: nothing to compute r from
             fixes = [self.latest_position[i] for i in range(self.count)]
-            out.extend(self._exchange(k, fixes, h, sigma))
+            out.extend(self._exchange(k, fixes, h, sigma, self._reckoned(now)))
             for old in [t for t in self.samples_in if t <= k - WINDOW]:
                 del self.samples_in[old]  # (a soak found it growing: one entry a period)
             self.tick = k + 1
@@ -419,20 +440,35 @@ class Medium:
                 return sample
         return (0.0, 1.0)
 
-    def _local(self, fixes: list[tuple[int, int, int]]) -> np.ndarray:
-        """GLOBAL_POSITION_INT (lat, lon, alt) of every vehicle into the site frame, at once."""
-        lat, lon, alt = (np.array(column, dtype=np.int64) for column in zip(*fixes))
-        return from_global(lat, lon, alt, ex.site_of(self.scenario))
+    def _reckoned(self, now: float) -> np.ndarray:
+        """Real time: how far (east, north m) each vehicle has gone since its fix came,
+        by its velocity then, at most RECKON_INTERVALS position intervals (the module
+        docstring); the vehicle's clock runs time_scale times the wall's."""
+        ages = np.clip((now - self.fix_wall) * self.time_scale, 0.0,
+                       RECKON_INTERVALS * self.position_interval)
+        return self.velocity_en * ages[:, None]
 
-    def _exchange(self, tick: int, fixes: list, h: np.ndarray, sigma: np.ndarray):
+    def _local(self, fixes: list[tuple[int, int, int]],
+               shift_en: np.ndarray | None = None) -> np.ndarray:
+        """GLOBAL_POSITION_INT (lat, lon, alt) of every vehicle into the site frame, at once,
+        each moved on by ``shift_en`` (east, north m) if given."""
+        lat, lon, alt = (np.array(column, dtype=np.int64) for column in zip(*fixes))
+        site = ex.site_of(self.scenario)
+        p = from_global(lat, lon, alt, site)
+        return p if shift_en is None else p + site.from_en(shift_en)
+
+    def _exchange(self, tick: int, fixes: list, h: np.ndarray, sigma: np.ndarray,
+                  shift_en: np.ndarray | None = None):
         """One period: r for every agent (with faults), sent; the period recorded.
 
         The fixes become positions only where something uses them (moving gains, the
-        relay, a recorded period): a static swarm's gains are fixed."""
+        relay, a recorded period): a static swarm's gains are fixed. Real time moves
+        each on by ``shift_en`` (:meth:`_reckoned`)."""
         sc = self.scenario
         t = tick * self.period
         recording = self.recorder is not None and tick % self.rec_ticks == 0
-        p = self._local(fixes) if self.setup.moving or self.relaying or recording else None
+        p = self._local(fixes, shift_en) if self.setup.moving or self.relaying or recording \
+            else None
         beta = (self.setup.noise[(tick * self.k_ex) // self.setup.noise_every]
                 if self.setup.noise is not None else None)
         faulty = self.faults.any()
@@ -500,7 +536,8 @@ class Medium:
 
     def _hello(self):
         """Be a ground station to each vehicle: heartbeat, and ask for positions every
-        period, then for nothing else, each until the vehicle acknowledges it.
+        position interval (lockstep: every period), then for nothing else, each until the
+        vehicle acknowledges it.
 
         Not until a position comes: one may come without the request (a default stream,
         or the answer to a request for a missing one) when the request was lost, or sent
@@ -510,7 +547,8 @@ class Medium:
             beat = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS,
                                                      mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
             out.append((f"vehicle-{i}", endpoint.encode(beat), None))
-            asks = (((mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, self.period * 1e6),),
+            asks = (((mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                      self.position_interval * 1e6),),
                     UNWANTED, ())[self.subscribed[i]]
             for msg_id, interval in asks:
                 ask = mavlink.MAVLink_command_long_message(
@@ -611,6 +649,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--latency", type=float, default=0.0)
     parser.add_argument("--jitter", type=float, default=0.0)
     parser.add_argument("--duplicate", type=float, default=0.0)
+    parser.add_argument("--position-rate", type=float, default=POSITION_RATE, metavar="HZ",
+                        help="real time: positions asked of each vehicle, dead-reckoned "
+                             "between them (default %(default)g; lockstep: every period)")
     parser.add_argument("--record")
     parser.add_argument("--external", type=_indices, default=[], metavar="I,J,K-L",
                         help="vehicles no plant of the run records (real ones): their "
@@ -622,6 +663,9 @@ def main(argv: list[str] | None = None) -> int:
     add_signing_arguments(parser)
     args = parser.parse_args(argv)
     key = signing_key(parser, args)
+    if not (math.isfinite(args.position_rate) and args.position_rate > 0):
+        parser.error(f"--position-rate {args.position_rate:g}: must be a positive number of "
+                     "Hz (fix: e.g. --position-rate 20)")
     logging.basicConfig(level=logging.INFO,
                         format="%(asctime)s medium %(levelname)s %(message)s")
     scenario = load_scenario(args.scenario, json.loads(args.overrides))
@@ -629,7 +673,8 @@ def main(argv: list[str] | None = None) -> int:
     recorder = ChannelPart(args.record, args.recording_id, stats=STATS,
                            external=args.external) if args.record else None
     medium = Medium(scenario, lockstep=not args.realtime, time_scale=args.time_scale,
-                    faults=faults, recorder=recorder, key=key, clock=time.time)
+                    faults=faults, recorder=recorder, key=key, clock=time.time,
+                    position_rate=args.position_rate)
     vehicles = args.vehicle or [f"udpout:127.0.0.1:{port_of(args.base_port, i)}"
                                 for i in range(scenario.n_agents)]
     # the r's for the agents behind one socket (a process of several) go in one datagram

@@ -772,3 +772,89 @@ def test_a_vehicle_that_reboots_in_flight_is_asked_for_its_streams_and_frame_aga
     assert np.allclose(agent.last_local[1] + agent.origin[0], plant.p[1], atol=0.01)
     assert [a.vehicle_reboots for a in agents] == [0, 1, 0]
     assert [a.mode_losses for a in agents] == [0, 1, 0]
+
+
+class _Rows:
+    """A recording part that keeps what the emulator records (its positions)."""
+
+    def __init__(self) -> None:
+        self.p = {}
+
+    def warm(self, *row) -> None:
+        pass
+
+    def add(self, t, p, a, stats) -> None:
+        self.p[round(t, 9)] = np.array(p)
+
+    def idle(self) -> None:
+        pass
+
+
+def _asked_interval(medium) -> float:
+    """The interval (µs) the emulator's first request asks vehicle 0 for positions at."""
+    decoder = ardupilotmega.MAVLink(None)
+    for link, data, _ in medium._hello():
+        message = decoder.parse_char(bytearray(data))
+        if link == "vehicle-0" and message.get_type() == "COMMAND_LONG":
+            assert message.param1 == ardupilotmega.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+            return message.param2
+    raise AssertionError("no position request")
+
+
+def test_a_real_time_emulator_asks_positions_at_its_rate_and_dead_reckons_them_to_r():
+    """Real time at 100 Hz: positions are asked for at 20 Hz (lockstep: every period) and
+    each fix is carried on by its velocity to when r is computed, at most two intervals.
+    A vehicle flying at (3, -4) m/s, its fix 40 ms old when r is computed: the fix as it
+    is would be 20 cm off, carried on it is within the GLOBAL_POSITION_INT resolution."""
+    from chaoslink.exchange import site_of
+    from chaoslink.protocol import chaos_tx
+    from chaoslink.wire import from_global, to_global
+
+    scenario = load_scenario("static-five", {"duration": 10.0, "coupling": "sampled",
+                                             "exchange_period": 0.01, "record_interval": 0.01})
+    assert _asked_interval(Medium(scenario)) == pytest.approx(0.01 * 1e6)  # lockstep
+    assert _asked_interval(Medium(scenario, lockstep=False)) == pytest.approx(0.05 * 1e6)
+    assert _asked_interval(Medium(scenario, lockstep=False, position_rate=500.0)) == \
+        pytest.approx(0.01 * 1e6)  # never faster than the exchange
+    with pytest.raises(ValueError, match="position rate"):
+        Medium(scenario, lockstep=False, position_rate=float("nan"))
+    for scale in (1.0, 2.0):  # the vehicles' clock runs time_scale times the wall's
+        medium = Medium(scenario, lockstep=False, time_scale=scale, recorder=_Rows())
+        site = site_of(scenario)
+        start = np.array([[100.0 + 10 * i, 200.0] for i in range(5)])
+        velocity = np.array([3.0, -4.0])  # workspace (y, z) per second: identity site
+        vehicles = [Endpoint(i + 1, 1) for i in range(5)]
+        agents = [Endpoint(i + 1, 191) for i in range(5)]
+
+        def fix(i, came):
+            lat, lon, alt = (int(c[i]) for c in to_global(start, site))
+            vn, ve = velocity[1] * 100, velocity[0] * 100  # cm/s, north and east
+            message = ardupilotmega.MAVLink_global_position_int_message(
+                0, lat, lon, alt, 10_000, int(vn), int(ve), 0, 65535)
+            medium.on_datagram(f"vehicle-{i}", vehicles[i].encode(message), None, came)
+
+        def relay(tick, now):
+            for i in range(5):
+                data = agents[i].encode(chaos_tx(i, tick * 0.01, 0.5, 1.0))
+                medium.on_datagram("agents", data, ("127.0.0.1", 9000 + i), now)
+            return medium.recorder.p[round(tick * 0.01, 9)]
+
+        for i in range(5):
+            fix(i, came=10.0)
+        exact = from_global(*to_global(start, site), site)  # the fix as the medium reads it
+        age = 0.04 / scale  # wall s
+        p = relay(0, 10.0 + age)
+        assert np.abs(exact + velocity * 0.04 - p).max() < 2e-3  # carried on
+        assert np.linalg.norm(exact - p, axis=1).min() > 0.19  # the fix alone: 5 m/s × 40 ms
+        p = relay(1, 10.0 + 5.0)  # five seconds without a fix: carried on two intervals
+        assert np.abs(exact + velocity * 0.1 - p).max() < 2e-3
+
+
+@pytest.mark.parametrize("rate", ["0", "-5", "nan", "inf"])
+def test_the_emulator_refuses_a_position_rate_that_is_not_a_positive_number(rate, capsys):
+    from sitl.medium import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["--scenario", "static-five", "--realtime", "--position-rate", rate])
+    assert exit_.value.code == 2
+    assert "--position-rate" in capsys.readouterr().err
