@@ -140,6 +140,8 @@ WINDOW = 64  # periods around ours an r may be stamped with (further: dropped, c
 TLOG_EVERY = 0.05  # s between writes of the tlog (Agent.idle)
 POSITION_LIMIT = 1e7  # m: a LOCAL_POSITION_NED further out is not a position
 SPEED_LIMIT = 1e4     # m/s
+TELEMETRY_RATE = 20.0  # Hz of vehicle time: real time's telemetry (the module docstring)
+RECKON_INTERVALS = 2   # telemetry is dead-reckoned for at most this many of its intervals
 COMPANION = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 VEHICLE_ONLY, NO_LINKS = frozenset({"vehicle"}), frozenset()  # (passive links)
 MEDIUM_LINK = "medium"  # an AgentGroup's one chaos link, shared by its agents
@@ -170,7 +172,8 @@ class Agent:
     def __init__(self, scenario, index: int, *, lockstep: bool = True, time_scale: float = 1.0,
                  adapter: Adapter | None = None, tlog=None, part=None,
                  dry_run: bool = False, preflight_timeout: float = 30.0,
-                 key: bytes | None = None, clock=None, keep_samples: bool = True) -> None:
+                 key: bytes | None = None, clock=None, keep_samples: bool = True,
+                 telemetry_rate: float = TELEMETRY_RATE) -> None:
         self.sc, self.i = scenario, index
         self.setup = prepare(scenario)
         init = self.setup.initial
@@ -186,6 +189,18 @@ class Agent:
         leader = self.setup.kind == "leader"
         self.scan_ticks = max(1, self.setup.scan_every // self.k_ex) if leader else 0
         self.lockstep, self.time_scale = lockstep, time_scale
+        if not (math.isfinite(telemetry_rate) and telemetry_rate > 0):
+            raise ValueError(f"telemetry rate must be a positive number of Hz, got "
+                             f"{telemetry_rate!r}")
+        # real time: telemetry every telemetry interval, dead-reckoned to each t_k (the
+        # module docstring); lockstep, and the formation kind (whose reported velocity is
+        # not its position's rate: the paper's drift), every period
+        self.reckons = not lockstep and self.setup.kind != "formation"
+        self.telemetry_interval = max(self.period, 1.0 / telemetry_rate) if self.reckons \
+            else self.period
+        self.fix_wall: float | None = None  # real time: when the latest telemetry came
+        self.accels: dict[int, list | None] = {}  # real time: period → accel commanded
+        self.accels_kept = RECKON_INTERVALS * round(self.telemetry_interval / self.period) + 1
         self.sysid = index + 1
         self.site = ex.site_of(scenario)
         motion_accel = getattr(scenario.motion, "accel_max", 1.0)
@@ -391,7 +406,7 @@ class Agent:
             local, velocity = both[:1], both[1:]
             self.last_local = (int(message.time_boot_ms), local[0], velocity[0])
             self.height, self.climb_rate = -float(message.z), -float(message.vz)
-            self.last_telemetry_wall = now
+            self.last_telemetry_wall = self.fix_wall = now
             if self.shifted:
                 local = local + self.origin
             self.telemetry[tick] = ex.Telemetry(local, velocity)
@@ -637,7 +652,8 @@ class Agent:
         half second lost, a lockstep run took 8 times as long, its periods asked for)."""
         if self.streams_set == 0:
             return [self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                                  mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self.period * 1e6)]
+                                  mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                                  self.telemetry_interval * 1e6)]
         if self.streams_set == 1:
             scan = self.sc.motion.sensor.period * 1e6 if self.scan_ticks else -1.0
             out = [self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
@@ -882,8 +898,8 @@ class Agent:
                 break  # r for this period may still come: wait for it, up to the grace
             if now > self._wall_of(k + 1):
                 self.overruns += 1
-            telem = self.telemetry[max(self.telemetry)] if self.telemetry else \
-                ex.Telemetry(np.zeros((1, 2)), np.zeros((1, 2)))
+            telem = self._reckoned(self.telemetry[max(self.telemetry)], k) \
+                if self.telemetry else ex.Telemetry(np.zeros((1, 2)), np.zeros((1, 2)))
             scan = self.scans[max(self.scans)] if self.scans else None
             scan = scan if self.scan_ticks and k % self.scan_ticks == 0 else None
             signal = self._signal_at(k)
@@ -894,6 +910,34 @@ class Agent:
                 break  # the sample alone, now; the rest of the period on the next turn
             out.extend(self._period(k, telem, scan, signal, now))
         return out
+
+    def _reckoned(self, telem: ex.Telemetry, k: int) -> ex.Telemetry:
+        """Real time: the latest telemetry carried on from when it came to t_k, by its
+        velocity and the accelerations commanded since, period by period (a position or
+        velocity setpoint's period: by the velocity alone); for RECKON_INTERVALS telemetry
+        intervals at most (a vehicle silent for longer: where that leaves it)."""
+        if not self.reckons or self.fix_wall is None:
+            return telem
+        t_k = k * self.period
+        t = max((self.fix_wall - self.started_wall) * self.time_scale,
+                t_k - RECKON_INTERVALS * self.telemetry_interval)
+        if t >= t_k:
+            return telem
+        (py, pz), (vy, vz) = telem.p[0].tolist(), telem.v[0].tolist()
+        period, accels = self.period, self.accels
+        j = math.floor(t / period + 1e-9)
+        while t < t_k:
+            end = min((j + 1) * period, t_k)
+            dt, accel = end - t, accels.get(j)
+            if accel is None:
+                py, pz = py + vy * dt, pz + vz * dt
+            else:
+                ay, az = accel
+                py, pz = py + (vy + 0.5 * ay * dt) * dt, pz + (vz + 0.5 * az * dt) * dt
+                vy, vz = vy + ay * dt, vz + az * dt
+            t, j = end, j + 1
+        both = np.array([[py, pz], [vy, vz]])
+        return ex.Telemetry(both[:1], both[1:])
 
     def _compute_ahead(self, k: int, r: float) -> None:
         """Real time: period k's chaos half as soon as r_k is in, on copies of the state;
@@ -979,6 +1023,11 @@ class Agent:
             cmd = self._guarded(cmd, telem)
         if self.held or self.vehicle_lost or self.relocating:  # a link is lost, or the
             cmd = ex.Command(np.zeros((1, 2)))  # frame: hold (_link_watch, _vehicle_watch)
+        if self.reckons:  # what the vehicle flies on this period (_reckoned)
+            self.accels[k] = cmd.accel[0].tolist() if cmd.position is None else None
+            if len(self.accels) > 2 * self.accels_kept:  # (every few periods, not each)
+                for old in [j for j in self.accels if j < k - self.accels_kept]:
+                    del self.accels[old]
         self.last_setpoint = self._setpoint_message(cmd.accel, round((t + self.period) * 1e3),
                                                     cmd)
         setpoint = ("vehicle", self.vehicle_link.encode(self.last_setpoint), None)
@@ -1260,9 +1309,16 @@ def main(argv: list[str] | None = None) -> int:
                              "stop without arming; exit 6 if a check failed")
     parser.add_argument("--preflight-timeout", type=float, default=30.0, metavar="S",
                         help="--dry-run: s for the vehicle checks before they fail")
+    parser.add_argument("--telemetry-rate", type=float, default=TELEMETRY_RATE, metavar="HZ",
+                        help="real time: LOCAL_POSITION_NED asked of the vehicle, "
+                             "dead-reckoned to each period (default %(default)g; lockstep: "
+                             "every period)")
     add_signing_arguments(parser)
     args = parser.parse_args(argv)
     key = signing_key(parser, args)
+    if not (math.isfinite(args.telemetry_rate) and args.telemetry_rate > 0):
+        parser.error(f"--telemetry-rate {args.telemetry_rate:g}: must be a positive number "
+                     "of Hz (fix: e.g. --telemetry-rate 20)")
     if len(args.id) != len(args.vehicle):
         parser.error(f"{len(args.id)} --id but {len(args.vehicle)} --vehicle "
                      "(fix: one --vehicle per --id, in the same order)")
@@ -1303,7 +1359,8 @@ def main(argv: list[str] | None = None) -> int:
                                 time_scale=args.time_scale, adapter=adapter, tlog=tlog,
                                 part=part, dry_run=args.dry_run,
                                 preflight_timeout=args.preflight_timeout, key=key,
-                                clock=time.time, keep_samples=False))
+                                clock=time.time, keep_samples=False,
+                                telemetry_rate=args.telemetry_rate))
             prefix = f"{index}:" if several else ""  # one agent: its own links, no group
             transports[f"{prefix}vehicle"] = open_transport(vehicle)
         transports[MEDIUM_LINK] = open_transport(args.medium)  # (a group's: shared)

@@ -23,7 +23,9 @@ radio carries 20 Hz of GLOBAL_POSITION_INT per vehicle where 100 Hz would fill i
 a fix 0-50 ms old, so carried on, is nearer the truth (within ½ a_max Δt², 1.25 mm at
 1 m/s² and 50 ms) than the latest one used as it is (off by v Δt, 2 cm at 2 m/s and
 10 ms). A fix is carried on for two intervals at most: a vehicle silent for longer is
-held where that leaves it (its failsafe brakes it).
+held where that leaves it (its failsafe brakes it). The formation kind's SITL vehicles
+report a velocity that is not their position's rate (the paper's drift): their
+positions come every period, as they are.
 
 **Faults** are seeded per link and period, so a faulty lockstep run is repeatable: an
 uplink loss holds that agent's last H, a downlink loss holds the agent's last r, a
@@ -136,9 +138,12 @@ class Medium:
         if not (math.isfinite(self.position_rate) and self.position_rate > 0):
             raise ValueError(f"position rate must be a positive number of Hz, got "
                              f"{self.position_rate!r}")
-        # s of vehicle time between the positions asked for (the module docstring)
-        self.position_interval = self.period if self.lockstep else \
-            max(self.period, 1.0 / self.position_rate)
+        # s of vehicle time between the positions asked for (the module docstring); every
+        # period in lockstep, and for the formation kind, whose reported velocity is not its
+        # position's rate (the paper's drift): nothing to dead-reckon with
+        self.reckons = not self.lockstep and self.setup.kind != "formation"
+        self.position_interval = max(self.period, 1.0 / self.position_rate) \
+            if self.reckons else self.period
         self.ticks_total = self.setup.n_steps // self.k_ex
         self.rec_ticks = max(1, self.setup.record_every // self.k_ex)
         self.relaying = self.setup.kind == "formation" or sc.identification is not None
@@ -422,7 +427,8 @@ class Medium:
             if len(self.latest_position) < self.count:
                 continue  # no fix from some vehicle yet: nothing to compute r from
             fixes = [self.latest_position[i] for i in range(self.count)]
-            out.extend(self._exchange(k, fixes, h, sigma, self._reckoned(now)))
+            out.extend(self._exchange(k, fixes, h, sigma,
+                                      self._reckoned(now) if self.reckons else None))
             for old in [t for t in self.samples_in if t <= k - WINDOW]:
                 del self.samples_in[old]  # (a soak found it growing: one entry a period)
             self.tick = k + 1

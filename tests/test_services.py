@@ -858,3 +858,55 @@ def test_the_emulator_refuses_a_position_rate_that_is_not_a_positive_number(rate
         main(["--scenario", "static-five", "--realtime", "--position-rate", rate])
     assert exit_.value.code == 2
     assert "--position-rate" in capsys.readouterr().err
+
+
+def test_a_real_time_agent_flies_on_telemetry_at_its_rate_dead_reckoned_to_each_period(
+        monkeypatch):
+    """Real time at 100 Hz: an agent asks for its telemetry at 20 Hz (the plant streams
+    it so) and flies period k on the latest, carried on to t_k by its velocity and the
+    accelerations it commanded since. Against the plant's own state at each t_k, the
+    carried-on telemetry is within float32's rounding; the latest as it is, tens of
+    times further off. (A vehicle whose reported velocity is the formation kind's is not
+    dead-reckoned: its telemetry comes every period.)"""
+    scenario = load_scenario("five-robots", {"duration": 2.0, "coupling": "sampled",
+                                             "exchange_period": 0.01, "record_interval": 0.1})
+    truth, used, raw = {}, [], []
+    record, reckoned = Plant._record, Agent._reckoned
+
+    def plant_record(self, t):
+        truth[round(t / 0.01)] = (self.p.copy(), self.v.copy())
+        return record(self, t)
+
+    def agent_reckoned(self, telem, k):
+        out = reckoned(self, telem, k)
+        used.append((self.i, k, out))
+        raw.append((self.i, k, telem))
+        return out
+
+    monkeypatch.setattr(Plant, "_record", plant_record)
+    monkeypatch.setattr(Agent, "_reckoned", agent_reckoned)
+    _, _, medium, agents = _swarm(scenario, "px4", lockstep=False, max_time=60.0,
+                                  step=0.002)
+    assert medium.finished and all(a.done() for a in agents)
+    assert {a.telemetry_interval for a in agents} == {0.05}
+
+    def errors(seen):
+        p_err, v_err = [], []
+        for i, k, telem in seen:
+            if k in truth and k > 10:
+                p, v = truth[k]
+                p_err.append(np.abs(telem.p[0] - p[i]).max())
+                v_err.append(np.abs(telem.v[0] - v[i]).max())
+        return np.array(p_err), np.array(v_err)
+
+    p_used, v_used = errors(used)
+    p_raw, v_raw = errors(raw)
+    assert len(p_used) > 5 * 150  # every agent's periods after the first
+    print(f"position error: carried on {np.median(p_used):.2e} (max {p_used.max():.2e}), "
+          f"as it came {np.median(p_raw):.2e}; velocity {np.median(v_used):.2e} and "
+          f"{np.median(v_raw):.2e}")
+    assert p_used.max() < 1e-4 and v_used.max() < 1e-4
+    assert np.median(p_raw) > 20 * np.median(p_used)
+    formation = load_scenario("formation", {"coupling": "sampled", "exchange_period": 0.01})
+    assert Agent(formation, 0, lockstep=False).telemetry_interval == 0.01
+    assert Medium(formation, lockstep=False).position_interval == 0.01
