@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import math
 import os
 import sys
 import time
@@ -39,6 +40,13 @@ def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"{value}: must be at least 1")
+    return value
+
+
+def _rate(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text}: must be a positive number of Hz")
     return value
 
 
@@ -145,6 +153,12 @@ def _parser() -> argparse.ArgumentParser:
     swarm.add_argument("--agents-per-process", type=_positive_int, default=1, metavar="K",
                        help="serve K agents in each agent process (default 1: one process "
                             "per vehicle); each keeps its own sysid and links")
+    swarm.add_argument("--telemetry-rate", type=_rate, default=20.0, metavar="HZ",
+                       help="real time: each agent's LOCAL_POSITION_NED, dead-reckoned to "
+                            "every period (default 20; lockstep: every period)")
+    swarm.add_argument("--position-rate", type=_rate, default=20.0, metavar="HZ",
+                       help="real time: the emulator's GLOBAL_POSITION_INT of each vehicle, "
+                            "dead-reckoned to every r (default 20; lockstep: every period)")
     swarm.add_argument("--key", metavar="FILE",
                        help="MAVLink 2 signing key for every link of the run (chaoslink "
                             "keygen FILE makes one)")
@@ -247,6 +261,8 @@ def _swarm(args: argparse.Namespace) -> int:
                          jitter=args.jitter, duplicate=args.duplicate,
                          keep_parts=args.keep_parts,
                          agents_per_process=args.agents_per_process,
+                         telemetry_rate=args.telemetry_rate,
+                         position_rate=args.position_rate,
                          on_ground=args.on_ground, key=args.key, respawn=args.respawn,
                          **({"start_method": args.start_method} if args.start_method else {}))
     if args.require_signing and args.key is None:

@@ -199,6 +199,8 @@ class Options:
     stall_timeout: float = 60.0
     keep_parts: bool = False
     agents_per_process: int = 1
+    telemetry_rate: float = 20.0  # Hz, real time: each agent's telemetry (chaoslink.agent)
+    position_rate: float = 20.0   # Hz, real time: the emulator's positions (sitl.medium)
     on_ground: bool = False
     key: str | None = None  # a signing key file: every link of the run MAVLink 2 signed
     respawn: int = 0  # real time: restarts allowed per agent process and for the emulator
@@ -292,6 +294,7 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
                                       "--latency", str(options.latency),
                                       "--jitter", str(options.jitter),
                                       "--duplicate", str(options.duplicate),
+                                      "--position-rate", repr(options.position_rate),
                                       "--record", str(parts / "medium.rrd"),
                                       "--stats", str(out / "channel.json"), "--progress"],
                       logs / "medium.log")]
@@ -304,6 +307,7 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
         children.append(Child(name, py + [
             "chaoslink.agent", *common, *clock, *vehicles,
             "--medium", f"udpout:{host}:{the_plan.medium_port}",
+            "--telemetry-rate", repr(options.telemetry_rate),
             "--record", str(parts / "agent-{id}.rrd"),
             "--tlog", str(out / "vehicle-{id}.tlog"),
             "--stats", str(parts / "agent-{id}.json")], logs / f"agent-{first}.log"))

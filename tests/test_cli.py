@@ -99,3 +99,15 @@ def test_one_agent_process_for_several_vehicles_refuses_ambiguous_arguments(tmp_
     out = _run(*base, *two[:4], *two[:4])
     assert out.returncode == 2 and "given twice" in out.stderr
     assert not list(tmp_path.iterdir())  # refused before any file was opened
+
+
+def test_telemetry_and_position_rates_that_are_not_positive_numbers_are_refused(tmp_path):
+    agent = ["agent", "--scenario", "static-five", "--medium", "udpout:127.0.0.1:9",
+             "--id", "0", "--vehicle", "udpout:127.0.0.1:9", "--realtime"]
+    out = _run(*agent, "--telemetry-rate", "0")
+    assert out.returncode == 2 and "--telemetry-rate 0: must be a positive" in out.stderr
+    for option in ("--telemetry-rate", "--position-rate"):
+        out = _run("swarm", "static-five", "--realtime", option, "nan", "--out",
+                   str(tmp_path / "run"))
+        assert out.returncode == 2 and option in out.stderr and "positive" in out.stderr
+    assert not (tmp_path / "run").exists()  # refused before anything started
