@@ -252,6 +252,7 @@ class Plant:
         self.notices: list[tuple[Vehicle, str]] = []  # STATUSTEXT owed to a command's sender
         self.unanswered = 0  # past messages asked for that were not kept
         self.rebooting: set[int] = set()  # indices of the vehicles down in a reboot
+        self.climbing: set[int] = set()  # rows of the vehicles taking off (_climbs)
         if on_ground and frame != "copter":
             raise ValueError(f"on_ground: only a copter takes off (frame {frame!r} is on the "
                              "ground already)")
@@ -552,18 +553,23 @@ class Plant:
         if not (math.isfinite(target) and 0.5 <= target <= 500.0):
             return mavlink.MAV_RESULT_DENIED
         vehicle.climb = (now, vehicle.height, float(target), rate)
+        self.climbing.add(vehicle.row)
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _climbs(self, now: float):
         """Take-offs under way, on the wall clock; a vehicle at its altitude is airborne."""
         out = []
-        for vehicle in self.vehicles:
-            if vehicle.climb is None:
+        if not self.climbing:  # (every datagram and timer call: no loop over the vehicles)
+            return out
+        for vehicle in [self.vehicles[row] for row in sorted(self.climbing)]:
+            if vehicle.climb is None:  # (landed, or rebooted, meanwhile)
+                self.climbing.discard(vehicle.row)
                 continue
             t0, h0, target, rate = vehicle.climb
             vehicle.height = min(target, h0 + rate * (now - t0))
             if vehicle.height >= target:
                 vehicle.climb, vehicle.grounded = None, False
+                self.climbing.discard(vehicle.row)
                 if vehicle.adapter.px4:
                     vehicle.mode = vehicle.adapter.hold_mode  # AUTO_TAKEOFF ends in LOITER
                 log.info("vehicle %d: took off to %.1f m", vehicle.index + 1, target)
