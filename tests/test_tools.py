@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from sitl.medium import POSITION_RATE
+
 TOOLS = Path(__file__).resolve().parents[1] / "tools"
 BASE_PORT = 22800  # the tests' port scheme: this range is the tools test's
 
@@ -228,8 +230,9 @@ def test_startup_races_runs_every_case_and_reports_a_stall(capsys):
 def test_the_phases_tool_times_every_process_s_loop_from_outside():
     """tools/phases.py: a real-time ring of real processes, each loop timed phase by phase
     by wrappers the forked children inherit: every process reports, the phases add up to
-    no more than the loop's CPU, and the emulator reads each vehicle's position once a
-    period and each agent process's samples as one datagram (bundled)."""
+    no more than the loop's CPU, and the emulator reads each vehicle's position at the
+    position rate (20 Hz: one period in five at 100 Hz) and each agent process's samples
+    as one datagram (bundled)."""
     count = 4
     out = subprocess.run([sys.executable, str(TOOLS / "phases.py"), "--size", str(count),
                           "--duration", "6"],  # (the worst wake-up: after 5 s)
@@ -256,7 +259,9 @@ def test_the_phases_tool_times_every_process_s_loop_from_outside():
             total, phases, worst = cells[0], cells[1:-1:2], cells[-1]
             assert 0 < sum(phases) <= total and worst > 0, (kind, out.stdout)
     medium_calls = rows["Medium"][0][2]  # on_datagram's calls per period
-    assert count + 2 <= medium_calls < 2 * count, out.stdout  # two agent processes
+    positions = count * POSITION_RATE / 100  # of each vehicle, a period
+    # two agent processes: a datagram each a period (unbundled: count)
+    assert positions + 2 <= medium_calls < positions + count, out.stdout
 
 
 def test_the_soak_puts_each_spell_of_missed_deadlines_beside_the_stalls_that_overlap_it(
