@@ -5,8 +5,9 @@ Theory of operation
 The agent flies its vehicle exactly as it would a real autopilot (through
 :mod:`chaoslink.vehicle`'s adapter, chosen from the vehicle's HEARTBEAT):
 
-    waiting   → heartbeat seen       → configuring (ask LOCAL_POSITION_NED and, with a
-                                        range finder, OBSTACLE_DISTANCE every period; ask
+    waiting   → heartbeat seen       → configuring (ask LOCAL_POSITION_NED every period
+                                        or, in real time, at the telemetry rate, and, with
+                                        a range finder, OBSTACLE_DISTANCE; ask
                                         HOME_POSITION)
     configuring → a position and home → arming (MAV_CMD_COMPONENT_ARM_DISARM, repeated
                                         until accepted: autopilots set home once their
@@ -71,6 +72,18 @@ the oscillator runs uncoupled and the adaptive law's σ = m/n stays where it was
 n then only decay, both at rate ν). Held on for longer, one stale r would drive σ to
 mean(h)/r ≈ 0 while the emulator is down, and the swarm would have to learn σ anew
 rather than only resynchronize when it is back.
+
+In real time the telemetry comes at ``telemetry_rate`` (20 Hz by default, never faster
+than the exchange: what a telemetry radio carries per vehicle, and a swarm of 50 on two
+cores spent much of each period on telemetry every period). Period k flies on the latest,
+carried on from when it came to t_k by its velocity and the accelerations the agent
+commanded for the periods between (:meth:`Agent._reckoned`; a period commanded by
+position or velocity: by the velocity alone), for at most two telemetry intervals; a
+vehicle silent for longer is taken to be where that leaves it (the link watch holds it
+after ``link_timeout``). Against the SITL plant's own state at t_k that is within
+float32's rounding. The formation kind's SITL vehicles report a velocity that is not
+their position's rate (the paper's drift): their telemetry comes every period, used as
+it is.
 """
 
 from __future__ import annotations
