@@ -153,8 +153,7 @@ WINDOW = 64  # periods around ours an r may be stamped with (further: dropped, c
 TLOG_EVERY = 0.05  # s between writes of the tlog (Agent.idle)
 POSITION_LIMIT = 1e7  # m: a LOCAL_POSITION_NED further out is not a position
 SPEED_LIMIT = 1e4     # m/s
-TELEMETRY_RATE = 20.0  # Hz of vehicle time: real time's telemetry (the module docstring)
-RECKON_INTERVALS = 2   # telemetry is dead-reckoned for at most this many of its intervals
+TELEMETRY_RATE = ex.TELEMETRY_RATE  # Hz, real time's telemetry (the module docstring)
 COMPANION = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 VEHICLE_ONLY, NO_LINKS = frozenset({"vehicle"}), frozenset()  # (passive links)
 MEDIUM_LINK = "medium"  # an AgentGroup's one chaos link, shared by its agents
@@ -213,7 +212,7 @@ class Agent:
             else self.period
         self.fix_wall: float | None = None  # real time: when the latest telemetry came
         self.accels: dict[int, list | None] = {}  # real time: period → accel commanded
-        self.accels_kept = RECKON_INTERVALS * round(self.telemetry_interval / self.period) + 1
+        self.accels_kept = ex.RECKON_INTERVALS * round(self.telemetry_interval / self.period) + 1
         self.sysid = index + 1
         self.site = ex.site_of(scenario)
         motion_accel = getattr(scenario.motion, "accel_max", 1.0)
@@ -927,13 +926,13 @@ class Agent:
     def _reckoned(self, telem: ex.Telemetry, k: int) -> ex.Telemetry:
         """Real time: the latest telemetry carried on from when it came to t_k, by its
         velocity and the accelerations commanded since, period by period (a position or
-        velocity setpoint's period: by the velocity alone); for RECKON_INTERVALS telemetry
+        velocity setpoint's period: by the velocity alone); for ex.RECKON_INTERVALS telemetry
         intervals at most (a vehicle silent for longer: where that leaves it)."""
         if not self.reckons or self.fix_wall is None:
             return telem
         t_k = k * self.period
         t = max((self.fix_wall - self.started_wall) * self.time_scale,
-                t_k - RECKON_INTERVALS * self.telemetry_interval)
+                t_k - ex.RECKON_INTERVALS * self.telemetry_interval)
         if t >= t_k:
             return telem
         (py, pz), (vy, vz) = telem.p[0].tolist(), telem.v[0].tolist()
@@ -1165,9 +1164,10 @@ class AgentGroup:
     for its deadline, its passive links and what its ``idle`` waits on only after that
     agent was served, and serves an agent flying in real time on a wake-up only when its
     deadline has come (its period: its link watches then run once a period, not on every
-    wake-up of the group). Asking all of them on every wake-up, a group of 25 agents in a swarm of 50 at
-    100 Hz spent 113-127 µs of CPU a period in ``deadline`` and ``passive``; 28-29 this
-    way (``tools/phases.py --size 50``, interleaved), about 2 % of the group's CPU."""
+    wake-up of the group). Asking all of them on every wake-up, a group of 25 agents in
+    a swarm of 50 at 100 Hz spent 113-127 µs of CPU a period in ``deadline`` and
+    ``passive``; 28-29 this way (``tools/phases.py --size 50``, interleaved), about 2 %
+    of the group's CPU."""
 
     def __init__(self, agents: list[Agent], part: GroupPart | None = None) -> None:
         self.agents = {agent.i: agent for agent in agents}

@@ -47,6 +47,13 @@ from .wire import Site, f32, medium_positions, scan_wire
 # held while the emulator is down drives σ to mean(h)/r, about 0.
 HOLD_TIME = 0.25
 
+# Real time: the vehicles' telemetry (to its agent) and positions (to the emulator) come at
+# this rate, in Hz of the vehicle's clock (never faster than the exchange), and each fix is
+# dead-reckoned to when it is used, for at most RECKON_INTERVALS of its intervals
+# (chaoslink.agent, sitl.medium). Lockstep takes every period's, stamped t_k.
+TELEMETRY_RATE = 20.0
+RECKON_INTERVALS = 2
+
 
 def hold_periods(period: float) -> int:
     """The periods a sample may be held over (HOLD_TIME), at least one."""

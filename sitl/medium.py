@@ -70,8 +70,7 @@ MEDIUM_SYSID = 250
 RETRY = 0.2  # s before a missing vehicle position is requested again
 STALL_REPORT = 5.0  # s a lockstep period waits before the log says what for
 STREAM_QUIET = 1.0  # s without a position from a subscribed vehicle: asked for them again
-POSITION_RATE = 20.0  # Hz of vehicle time: real time's positions (the module docstring)
-RECKON_INTERVALS = 2  # a fix is dead-reckoned for at most this many position intervals
+POSITION_RATE = ex.TELEMETRY_RATE  # Hz, real time's positions (the module docstring)
 UNWANTED = tuple((m, -1.0) for m in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                                      mavlink.MAVLINK_MSG_ID_ATTITUDE,
                                      mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE))
@@ -448,10 +447,10 @@ class Medium:
 
     def _reckoned(self, now: float) -> np.ndarray:
         """Real time: how far (east, north m) each vehicle has gone since its fix came,
-        by its velocity then, at most RECKON_INTERVALS position intervals (the module
+        by its velocity then, at most ex.RECKON_INTERVALS position intervals (the module
         docstring); the vehicle's clock runs time_scale times the wall's."""
         ages = np.clip((now - self.fix_wall) * self.time_scale, 0.0,
-                       RECKON_INTERVALS * self.position_interval)
+                       ex.RECKON_INTERVALS * self.position_interval)
         return self.velocity_en * ages[:, None]
 
     def _local(self, fixes: list[tuple[int, int, int]],

@@ -111,3 +111,15 @@ def test_telemetry_and_position_rates_that_are_not_positive_numbers_are_refused(
                    str(tmp_path / "run"))
         assert out.returncode == 2 and option in out.stderr and "positive" in out.stderr
     assert not (tmp_path / "run").exists()  # refused before anything started
+
+
+def test_the_swarms_default_rates_are_the_agents_and_the_emulators():
+    from chaoslink import exchange as ex
+    from chaoslink.agent import TELEMETRY_RATE
+    from chaoslink.cli import _parser
+    from sitl.medium import POSITION_RATE
+    from sitl.swarm import Options
+
+    args = _parser().parse_args(["swarm", "static-five"])
+    assert args.telemetry_rate == args.position_rate == Options().telemetry_rate == \
+        Options().position_rate == TELEMETRY_RATE == POSITION_RATE == ex.TELEMETRY_RATE
