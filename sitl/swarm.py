@@ -654,6 +654,9 @@ def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_
     summary = summary_from_recording(rrd)
     summary["swarm"] = {
         "clock": clock, "time_scale": options.time_scale if options.realtime else None,
+        # real time: the rates asked for, Hz (lockstep: every period's)
+        "telemetry_rate": options.telemetry_rate if options.realtime else None,
+        "position_rate": options.position_rate if options.realtime else None,
         "personality": options.personality, "wall_time": round(wall, 3),
         "periods": channel.get("ticks"), "faults": channel.get("faults"),
         "links": channel.get("links"), "drops": channel.get("drops"),
