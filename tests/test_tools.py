@@ -189,6 +189,7 @@ def test_footprint_says_what_is_wrong_with_its_input(tmp_path, monkeypatch):
             tool.main()
 
 
+@pytest.mark.slow  # 80-95 s under valgrind: CI took 14.2 of its 15 minutes with it
 @pytest.mark.skipif(not all(map(shutil.which, ("valgrind", "setarch", "cc"))),
                     reason="tools/footprint.py needs valgrind and a C compiler")
 def test_footprint_counts_the_same_code_the_same_twice(tmp_path, capsys, monkeypatch):
