@@ -201,15 +201,10 @@ class Agent:
         leader = self.setup.kind == "leader"
         self.scan_ticks = max(1, self.setup.scan_every // self.k_ex) if leader else 0
         self.lockstep, self.time_scale = lockstep, time_scale
-        if not (math.isfinite(telemetry_rate) and telemetry_rate > 0):
-            raise ValueError(f"telemetry rate must be a positive number of Hz, got "
-                             f"{telemetry_rate!r}")
         # real time: telemetry every telemetry interval, dead-reckoned to each t_k (the
-        # module docstring); lockstep, and the formation kind (whose reported velocity is
-        # not its position's rate: the paper's drift), every period
-        self.reckons = not lockstep and self.setup.kind != "formation"
-        self.telemetry_interval = max(self.period, 1.0 / telemetry_rate) if self.reckons \
-            else self.period
+        # module docstring)
+        self.telemetry_interval, self.reckons = ex.fix_interval(
+            self.setup.kind, self.period, lockstep, telemetry_rate)
         self.fix_wall: float | None = None  # real time: when the latest telemetry came
         self.accels: dict[int, list | None] = {}  # real time: period → accel commanded
         self.accels_kept = ex.RECKON_INTERVALS * round(self.telemetry_interval / self.period) + 1

@@ -23,6 +23,7 @@ integrations over one period are RK4 steps of the decoupled subsystems, compiled
 
 from __future__ import annotations
 
+import math
 import struct
 from typing import NamedTuple
 
@@ -53,6 +54,19 @@ HOLD_TIME = 0.25
 # (chaoslink.agent, sitl.medium). Lockstep takes every period's, stamped t_k.
 TELEMETRY_RATE = 20.0
 RECKON_INTERVALS = 2
+
+
+def fix_interval(kind: str, period: float, lockstep: bool, rate: float,
+                 what: str = "telemetry rate") -> tuple[float, bool]:
+    """The interval (vehicle s) between the fixes asked for at ``rate`` Hz, and whether
+    they are dead-reckoned: every period, as they are, in lockstep and for the formation
+    kind (its SITL vehicles report a velocity that is not their position's rate: the
+    paper's drift); else at ``rate``, never faster than the exchange, carried on."""
+    if not (math.isfinite(rate) and rate > 0):
+        raise ValueError(f"{what} must be a positive number of Hz, got {rate!r}")
+    if lockstep or kind == "formation":
+        return period, False
+    return max(period, 1.0 / rate), True
 
 
 def hold_periods(period: float) -> int:

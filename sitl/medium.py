@@ -134,15 +134,9 @@ class Medium:
         self.count = sc.n_agents
         self.k_ex = max(1, self.setup.exchange_every or 1)
         self.period = self.k_ex * sc.dt
-        if not (math.isfinite(self.position_rate) and self.position_rate > 0):
-            raise ValueError(f"position rate must be a positive number of Hz, got "
-                             f"{self.position_rate!r}")
-        # s of vehicle time between the positions asked for (the module docstring); every
-        # period in lockstep, and for the formation kind, whose reported velocity is not its
-        # position's rate (the paper's drift): nothing to dead-reckon with
-        self.reckons = not self.lockstep and self.setup.kind != "formation"
-        self.position_interval = max(self.period, 1.0 / self.position_rate) \
-            if self.reckons else self.period
+        # s of vehicle time between the positions asked for (the module docstring)
+        self.position_interval, self.reckons = ex.fix_interval(
+            self.setup.kind, self.period, self.lockstep, self.position_rate, "position rate")
         self.ticks_total = self.setup.n_steps // self.k_ex
         self.rec_ticks = max(1, self.setup.record_every // self.k_ex)
         self.relaying = self.setup.kind == "formation" or sc.identification is not None
@@ -426,8 +420,7 @@ class Medium:
             if len(self.latest_position) < self.count:
                 continue  # no fix from some vehicle yet: nothing to compute r from
             fixes = [self.latest_position[i] for i in range(self.count)]
-            out.extend(self._exchange(k, fixes, h, sigma,
-                                      self._reckoned(now) if self.reckons else None))
+            out.extend(self._exchange(k, fixes, h, sigma, now if self.reckons else None))
             for old in [t for t in self.samples_in if t <= k - WINDOW]:
                 del self.samples_in[old]  # (a soak found it growing: one entry a period)
             self.tick = k + 1
@@ -454,25 +447,25 @@ class Medium:
         return self.velocity_en * ages[:, None]
 
     def _local(self, fixes: list[tuple[int, int, int]],
-               shift_en: np.ndarray | None = None) -> np.ndarray:
+               reckon_to: float | None = None) -> np.ndarray:
         """GLOBAL_POSITION_INT (lat, lon, alt) of every vehicle into the site frame, at once,
-        each moved on by ``shift_en`` (east, north m) if given."""
+        each carried on to wall time ``reckon_to`` if given (:meth:`_reckoned`)."""
         lat, lon, alt = (np.array(column, dtype=np.int64) for column in zip(*fixes))
         site = ex.site_of(self.scenario)
         p = from_global(lat, lon, alt, site)
-        return p if shift_en is None else p + site.from_en(shift_en)
+        return p if reckon_to is None else p + site.from_en(self._reckoned(reckon_to))
 
     def _exchange(self, tick: int, fixes: list, h: np.ndarray, sigma: np.ndarray,
-                  shift_en: np.ndarray | None = None):
+                  reckon_to: float | None = None):
         """One period: r for every agent (with faults), sent; the period recorded.
 
         The fixes become positions only where something uses them (moving gains, the
-        relay, a recorded period): a static swarm's gains are fixed. Real time moves
-        each on by ``shift_en`` (:meth:`_reckoned`)."""
+        relay, a recorded period): a static swarm's gains are fixed. Real time carries
+        each on to ``reckon_to`` (:meth:`_local`)."""
         sc = self.scenario
         t = tick * self.period
         recording = self.recorder is not None and tick % self.rec_ticks == 0
-        p = self._local(fixes, shift_en) if self.setup.moving or self.relaying or recording \
+        p = self._local(fixes, reckon_to) if self.setup.moving or self.relaying or recording \
             else None
         beta = (self.setup.noise[(tick * self.k_ex) // self.setup.noise_every]
                 if self.setup.noise is not None else None)
