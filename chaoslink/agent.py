@@ -84,6 +84,14 @@ after ``link_timeout``). Against the SITL plant's own state at t_k that is withi
 float32's rounding. The formation kind's SITL vehicles report a velocity that is not
 their position's rate (the paper's drift): their telemetry comes every period, used as
 it is.
+
+In real time the setpoints go out at ``setpoint_rate`` at least (20 Hz by default: every
+fifth period at 100 Hz), each computed for the periods until the next, which the vehicle
+flies it on (the dead reckoning counts it so); a period without one computes no command.
+An autopilot needs a few Hz (PX4's offboard mode more than 2), and a swarm of 50 sent 50
+setpoint datagrams a period to one plant. Flown so, five-robots at 100 Hz ends 2 s
+within 1.3 mm of where a setpoint every period takes it (of 5-7 cm flown). Lockstep, the
+formation law (on each period's relay) and tracks (a position each period): every period.
 """
 
 from __future__ import annotations
@@ -154,6 +162,7 @@ TLOG_EVERY = 0.05  # s between writes of the tlog (Agent.idle)
 POSITION_LIMIT = 1e7  # m: a LOCAL_POSITION_NED further out is not a position
 SPEED_LIMIT = 1e4     # m/s
 TELEMETRY_RATE = ex.TELEMETRY_RATE  # Hz, real time's telemetry (the module docstring)
+SETPOINT_RATE = ex.SETPOINT_RATE    # Hz, real time's setpoints (the module docstring)
 COMPANION = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 VEHICLE_ONLY, NO_LINKS = frozenset({"vehicle"}), frozenset()  # (passive links)
 MEDIUM_LINK = "medium"  # an AgentGroup's one chaos link, shared by its agents
@@ -185,7 +194,8 @@ class Agent:
                  adapter: Adapter | None = None, tlog=None, part=None,
                  dry_run: bool = False, preflight_timeout: float = 30.0,
                  key: bytes | None = None, clock=None, keep_samples: bool = True,
-                 telemetry_rate: float = TELEMETRY_RATE) -> None:
+                 telemetry_rate: float = TELEMETRY_RATE,
+                 setpoint_rate: float = SETPOINT_RATE) -> None:
         self.sc, self.i = scenario, index
         self.setup = prepare(scenario)
         init = self.setup.initial
@@ -208,6 +218,10 @@ class Agent:
         self.fix_wall: float | None = None  # real time: when the latest telemetry came
         self.accels: dict[int, list | None] = {}  # real time: period → accel commanded
         self.accels_kept = ex.RECKON_INTERVALS * round(self.telemetry_interval / self.period) + 1
+        # real time: a setpoint every setpoint_every periods, flown until the next
+        self.setpoint_every = ex.setpoint_every(self.setup.kind, self.period, lockstep,
+                                                setpoint_rate)
+        self.next_setpoint = 0  # the motion period whose setpoint goes out next
         self.sysid = index + 1
         self.site = ex.site_of(scenario)
         motion_accel = getattr(scenario.motion, "accel_max", 1.0)
@@ -836,7 +850,7 @@ class Agent:
             k = self.motion_tick
             if self.state == "flying" and k < self.ticks_total and k <= self.tick + LEAD and \
                     self._motion_ready(k):
-                out.append(self._motion(k, self.telemetry[k], self.scans.get(k),
+                out.extend(self._motion(k, self.telemetry[k], self.scans.get(k),
                                         self.signal[k][1] if self.motion_needs_r else None))
                 self.motion_tick = k + 1
                 progressed = True
@@ -979,7 +993,7 @@ class Agent:
             self._record(k * self.period, np.array([signal[0]]), *before)
         _prune(self.signal, k)
         self.motion_tick = k + 1
-        return [self._motion(k, telem, scan, signal[1])]
+        return self._motion(k, telem, scan, signal[1])
 
     def _signal_at(self, k: int) -> tuple:
         """r_k, or the latest r held over (ex.hold_periods), or none (module docstring)."""
@@ -1015,15 +1029,25 @@ class Agent:
     def _period(self, k: int, telem: ex.Telemetry, ranges, signal, now: float | None = None):
         """Command, integrate, record, transmit: one exchange period from t_k (real time)."""
         self.motion_tick = k + 1
-        return [self._motion(k, telem, ranges, signal[1]), *self._chaos(k, signal, now)]
+        return [*self._motion(k, telem, ranges, signal[1]), *self._chaos(k, signal, now)]
 
-    def _motion(self, k: int, telem: ex.Telemetry, ranges, relay):
-        """The setpoint for [t_k, t_{k+1}] from the telemetry (and relay) of t_k."""
+    def _motion(self, k: int, telem: ex.Telemetry, ranges, relay) -> list:
+        """The setpoint for [t_k, t_{k+s}] from the telemetry (and relay) of t_k, s being
+        ``setpoint_every`` (1 in lockstep): none on the periods between, where the
+        vehicle flies the last one on."""
         t = k * self.period
         if ranges is not None:
             directions = ray_directions(telem.v, self.sc.motion.sensor)
             self.push = repulsion(ranges, directions, self.sc.motion)
-        cmd = ex.command(self.sc, t, t + self.period, telem, self.push, self.offsets, relay,
+        if k < self.next_setpoint:
+            if self.reckons:
+                self.accels[k] = self.accels.get(k - 1)  # the last setpoint's, flown on
+            _prune(self.telemetry, k)
+            _prune(self.scans, k)
+            return []
+        self.next_setpoint = k + self.setpoint_every
+        t_next = t + self.setpoint_every * self.period
+        cmd = ex.command(self.sc, t, t_next, telem, self.push, self.offsets, relay,
                          rows=slice(self.i, self.i + 1) if relay is not None or
                          self.setup.kind == "tracks" else slice(None))
         if self.guard is not None:
@@ -1040,7 +1064,7 @@ class Agent:
         setpoint = ("vehicle", self.vehicle_link.encode(self.last_setpoint), None)
         _prune(self.telemetry, k)
         _prune(self.scans, k)
-        return setpoint
+        return [setpoint]
 
     def _guarded(self, cmd: ex.Command, telem: ex.Telemetry) -> ex.Command:
         """The command within the scenario's [safety] limits (chaoslink.safety)."""
@@ -1321,12 +1345,18 @@ def main(argv: list[str] | None = None) -> int:
                         help="real time: LOCAL_POSITION_NED asked of the vehicle, "
                              "dead-reckoned to each period (default %(default)g; lockstep: "
                              "every period)")
+    parser.add_argument("--setpoint-rate", type=float, default=SETPOINT_RATE, metavar="HZ",
+                        help="real time: the least rate of the setpoints streamed to the "
+                             "vehicle, each flown until the next (default %(default)g; "
+                             "lockstep, formation and tracks: every period)")
     add_signing_arguments(parser)
     args = parser.parse_args(argv)
     key = signing_key(parser, args)
-    if not (math.isfinite(args.telemetry_rate) and args.telemetry_rate > 0):
-        parser.error(f"--telemetry-rate {args.telemetry_rate:g}: must be a positive number "
-                     "of Hz (fix: e.g. --telemetry-rate 20)")
+    for option in ("telemetry_rate", "setpoint_rate"):
+        rate, flag = getattr(args, option), "--" + option.replace("_", "-")
+        if not (math.isfinite(rate) and rate > 0):
+            parser.error(f"{flag} {rate:g}: must be a positive number of Hz "
+                         f"(fix: e.g. {flag} 20)")
     if len(args.id) != len(args.vehicle):
         parser.error(f"{len(args.id)} --id but {len(args.vehicle)} --vehicle "
                      "(fix: one --vehicle per --id, in the same order)")
@@ -1368,7 +1398,8 @@ def main(argv: list[str] | None = None) -> int:
                                 part=part, dry_run=args.dry_run,
                                 preflight_timeout=args.preflight_timeout, key=key,
                                 clock=time.time, keep_samples=False,
-                                telemetry_rate=args.telemetry_rate))
+                                telemetry_rate=args.telemetry_rate,
+                                setpoint_rate=args.setpoint_rate))
             prefix = f"{index}:" if several else ""  # one agent: its own links, no group
             transports[f"{prefix}vehicle"] = open_transport(vehicle)
         transports[MEDIUM_LINK] = open_transport(args.medium)  # (a group's: shared)

@@ -159,6 +159,10 @@ def _parser() -> argparse.ArgumentParser:
     swarm.add_argument("--position-rate", type=_rate, default=20.0, metavar="HZ",
                        help="real time: the emulator's GLOBAL_POSITION_INT of each vehicle, "
                             "dead-reckoned to every r (default 20; lockstep: every period)")
+    swarm.add_argument("--setpoint-rate", type=_rate, default=20.0, metavar="HZ",
+                       help="real time: the least rate of each agent's setpoints, each "
+                            "flown until the next (default 20; lockstep, formation and "
+                            "tracks: every period)")
     swarm.add_argument("--key", metavar="FILE",
                        help="MAVLink 2 signing key for every link of the run (chaoslink "
                             "keygen FILE makes one)")
@@ -263,6 +267,7 @@ def _swarm(args: argparse.Namespace) -> int:
                          agents_per_process=args.agents_per_process,
                          telemetry_rate=args.telemetry_rate,
                          position_rate=args.position_rate,
+                         setpoint_rate=args.setpoint_rate,
                          on_ground=args.on_ground, key=args.key, respawn=args.respawn,
                          **({"start_method": args.start_method} if args.start_method else {}))
     if args.require_signing and args.key is None:

@@ -55,6 +55,17 @@ HOLD_TIME = 0.25
 TELEMETRY_RATE = 20.0
 RECKON_INTERVALS = 2
 
+# Real time: an agent streams its setpoints at this rate at least, in Hz of the vehicle's
+# clock, each flown until the next (what a companion computer streams to an autopilot:
+# PX4's offboard mode needs more than 2 Hz, ArduPilot's GUIDED holds after 3 s without).
+# Lockstep, the formation law and tracks: every period's.
+SETPOINT_RATE = 20.0
+
+
+def _checked_rate(rate: float, what: str) -> None:
+    if not (math.isfinite(rate) and rate > 0):
+        raise ValueError(f"{what} must be a positive number of Hz, got {rate!r}")
+
 
 def fix_interval(kind: str, period: float, lockstep: bool, rate: float,
                  what: str = "telemetry rate") -> tuple[float, bool]:
@@ -62,11 +73,21 @@ def fix_interval(kind: str, period: float, lockstep: bool, rate: float,
     they are dead-reckoned: every period, as they are, in lockstep and for the formation
     kind (its SITL vehicles report a velocity that is not their position's rate: the
     paper's drift); else at ``rate``, never faster than the exchange, carried on."""
-    if not (math.isfinite(rate) and rate > 0):
-        raise ValueError(f"{what} must be a positive number of Hz, got {rate!r}")
+    _checked_rate(rate, what)
     if lockstep or kind == "formation":
         return period, False
     return max(period, 1.0 / rate), True
+
+
+def setpoint_every(kind: str, period: float, lockstep: bool, rate: float) -> int:
+    """The periods from one of an agent's setpoints to the next at ``rate`` Hz: as many
+    as fit in 1/rate (never fewer setpoints than the rate, never more than one a period);
+    one in lockstep, for the formation kind (the paper's law on each period's relay) and
+    for tracks (a position setpoint is where the vehicle is at the next period)."""
+    _checked_rate(rate, "setpoint rate")
+    if lockstep or kind in ("formation", "tracks"):
+        return 1
+    return max(1, math.floor(1.0 / (rate * period) + 1e-9))
 
 
 def hold_periods(period: float) -> int:

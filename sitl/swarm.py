@@ -201,6 +201,7 @@ class Options:
     agents_per_process: int = 1
     telemetry_rate: float = 20.0  # Hz, real time: each agent's telemetry (chaoslink.agent)
     position_rate: float = 20.0   # Hz, real time: the emulator's positions (sitl.medium)
+    setpoint_rate: float = 20.0   # Hz, real time: each agent's setpoints, at least
     on_ground: bool = False
     key: str | None = None  # a signing key file: every link of the run MAVLink 2 signed
     respawn: int = 0  # real time: restarts allowed per agent process and for the emulator
@@ -308,6 +309,7 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
             "chaoslink.agent", *common, *clock, *vehicles,
             "--medium", f"udpout:{host}:{the_plan.medium_port}",
             "--telemetry-rate", repr(options.telemetry_rate),
+            "--setpoint-rate", repr(options.setpoint_rate),
             "--record", str(parts / "agent-{id}.rrd"),
             "--tlog", str(out / "vehicle-{id}.tlog"),
             "--stats", str(parts / "agent-{id}.json")], logs / f"agent-{first}.log"))
@@ -657,6 +659,7 @@ def _collect(scenario, scenario_arg: str, overrides: dict, out: Path, recording_
         # real time: the rates asked for, Hz (lockstep: every period's)
         "telemetry_rate": options.telemetry_rate if options.realtime else None,
         "position_rate": options.position_rate if options.realtime else None,
+        "setpoint_rate": options.setpoint_rate if options.realtime else None,
         "personality": options.personality, "wall_time": round(wall, 3),
         "periods": channel.get("ticks"), "faults": channel.get("faults"),
         "links": channel.get("links"), "drops": channel.get("drops"),

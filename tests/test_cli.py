@@ -101,12 +101,14 @@ def test_one_agent_process_for_several_vehicles_refuses_ambiguous_arguments(tmp_
     assert not list(tmp_path.iterdir())  # refused before any file was opened
 
 
-def test_telemetry_and_position_rates_that_are_not_positive_numbers_are_refused(tmp_path):
+def test_telemetry_position_and_setpoint_rates_not_positive_numbers_are_refused(tmp_path):
     agent = ["agent", "--scenario", "static-five", "--medium", "udpout:127.0.0.1:9",
              "--id", "0", "--vehicle", "udpout:127.0.0.1:9", "--realtime"]
     out = _run(*agent, "--telemetry-rate", "0")
     assert out.returncode == 2 and "--telemetry-rate 0: must be a positive" in out.stderr
-    for option in ("--telemetry-rate", "--position-rate"):
+    out = _run(*agent, "--setpoint-rate", "-5")
+    assert out.returncode == 2 and "--setpoint-rate -5: must be a positive" in out.stderr
+    for option in ("--telemetry-rate", "--position-rate", "--setpoint-rate"):
         out = _run("swarm", "static-five", "--realtime", option, "nan", "--out",
                    str(tmp_path / "run"))
         assert out.returncode == 2 and option in out.stderr and "positive" in out.stderr
@@ -115,7 +117,7 @@ def test_telemetry_and_position_rates_that_are_not_positive_numbers_are_refused(
 
 def test_the_swarms_default_rates_are_the_agents_and_the_emulators():
     from chaoslink import exchange as ex
-    from chaoslink.agent import TELEMETRY_RATE
+    from chaoslink.agent import SETPOINT_RATE, TELEMETRY_RATE
     from chaoslink.cli import _parser
     from sitl.medium import POSITION_RATE
     from sitl.swarm import Options
@@ -123,3 +125,4 @@ def test_the_swarms_default_rates_are_the_agents_and_the_emulators():
     args = _parser().parse_args(["swarm", "static-five"])
     assert args.telemetry_rate == args.position_rate == Options().telemetry_rate == \
         Options().position_rate == TELEMETRY_RATE == POSITION_RATE == ex.TELEMETRY_RATE
+    assert args.setpoint_rate == Options().setpoint_rate == SETPOINT_RATE == ex.SETPOINT_RATE

@@ -13,6 +13,7 @@ import pytest
 from bus import Bus
 from pymavlink.dialects.v20 import ardupilotmega
 
+from chaoslink import exchange as ex
 from chaoslink.agent import Agent, AgentGroup
 from chaoslink.protocol import Endpoint
 from chaoslink.runs import load_scenario
@@ -910,3 +911,50 @@ def test_a_real_time_agent_flies_on_telemetry_at_its_rate_dead_reckoned_to_each_
     formation = load_scenario("formation", {"coupling": "sampled", "exchange_period": 0.01})
     assert Agent(formation, 0, lockstep=False).telemetry_interval == 0.01
     assert Medium(formation, lockstep=False).position_interval == 0.01
+
+
+def test_a_real_time_agent_streams_its_setpoints_at_its_rate_each_flown_until_the_next(
+        monkeypatch):
+    """Real time at 100 Hz: an agent sends a setpoint every fifth period at 20 Hz (each
+    for the five periods it is flown), and its vehicle flies within millimetres of where
+    one every period takes it (five-robots: a leader followed, obstacles pushing away).
+    Lockstep, the formation law and tracks keep every period's."""
+    scenario = load_scenario("five-robots", {"duration": 2.0, "coupling": "sampled",
+                                             "exchange_period": 0.01, "record_interval": 0.1})
+    setpoint, init = Plant._setpoint, Agent.__init__
+    flown = {}
+    for rate in (100.0, 20.0):
+        stamps = []
+
+        def counted(self, vehicle, sp, now, stamps=stamps):
+            if sp.time_boot_ms > 0:  # in flight (the hold setpoints before it: stamped 0)
+                stamps.append((vehicle.index, sp.time_boot_ms))
+            return setpoint(self, vehicle, sp, now)
+
+        def at_rate(self, *args, rate=rate, **kwargs):
+            init(self, *args, setpoint_rate=rate, **kwargs)
+
+        monkeypatch.setattr(Plant, "_setpoint", counted)
+        monkeypatch.setattr(Agent, "__init__", at_rate)
+        _, plant, medium, agents = _swarm(scenario, "px4", lockstep=False, max_time=60.0,
+                                          step=0.002)
+        assert medium.finished and all(a.done() for a in agents)
+        every = round(100.0 / rate)
+        assert {a.setpoint_every for a in agents} == {every}
+        for i in range(scenario.n_agents):
+            ms = np.array([m for j, m in stamps if j == i])
+            assert len(ms) == 200 // every and np.all(np.diff(ms) == 10 * every)
+        flown[rate] = plant.p.copy()
+    monkeypatch.undo()
+    start = Plant(scenario, lockstep=False, clock_start=0.0).p
+    moved = np.linalg.norm(flown[100.0] - start, axis=1)
+    apart = np.linalg.norm(flown[20.0] - flown[100.0], axis=1)
+    print(f"moved {moved.round(4)} m; 20 Hz from 100 Hz: {apart.round(5)} m")
+    assert moved.max() > 0.04 and np.all(apart < 0.05 * moved.max())
+    assert ex.setpoint_every("leader", 0.01, False, 30.0) == 3
+    assert ex.setpoint_every("leader", 0.01, False, 500.0) == 1  # at most one a period
+    assert ex.setpoint_every("leader", 0.01, True, 20.0) == 1
+    for kind in ("formation", "tracks"):
+        assert ex.setpoint_every(kind, 0.01, False, 20.0) == 1
+    with pytest.raises(ValueError, match="setpoint rate must be a positive"):
+        Agent(scenario, 0, lockstep=False, setpoint_rate=0.0)

@@ -377,7 +377,8 @@ def test_realtime_swarm_follows_the_wall_clock_and_reports_its_deadlines(tmp_pat
     s = json.loads((tmp_path / "summary.json").read_text())
     rt = s["swarm"]["realtime"]
     assert s["mode"] == "realtime" and s["swarm"]["time_scale"] == 2.0
-    assert s["swarm"]["telemetry_rate"] == s["swarm"]["position_rate"] == 20.0
+    assert s["swarm"]["telemetry_rate"] == s["swarm"]["position_rate"] == \
+        s["swarm"]["setpoint_rate"] == 20.0
     assert rt["periods"] == 5 * 400 and rt["replies"] >= 0.95 * rt["periods"]
     assert 0 < rt["latency_ms_p50"] < 12.5  # well inside the 25 ms a period lasts here
     assert rt["missed_deadlines"] <= 0.02 * rt["periods"]
