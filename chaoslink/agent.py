@@ -217,6 +217,7 @@ class Agent:
             self.setup.kind, self.period, lockstep, telemetry_rate)
         self.fix_wall: float | None = None  # real time: when the latest telemetry came
         self.accels: dict[int, list | None] = {}  # real time: period → accel commanded
+        self.reckoning: tuple | None = None  # the latest telemetry as carried on (_reckoned)
         self.accels_kept = ex.RECKON_INTERVALS * round(self.telemetry_interval / self.period) + 1
         # real time: a setpoint every setpoint_every periods, flown until the next
         self.setpoint_every = ex.setpoint_every(self.setup.kind, self.period, lockstep,
@@ -936,17 +937,26 @@ class Agent:
         """Real time: the latest telemetry carried on from when it came to t_k, by its
         velocity and the accelerations commanded since, period by period (a position or
         velocity setpoint's period: by the velocity alone); for ex.RECKON_INTERVALS telemetry
-        intervals at most (a vehicle silent for longer: where that leaves it)."""
+        intervals at most (a vehicle silent for longer: where that leaves it).
+
+        The same telemetry is carried on to each period until the next comes: each time
+        on from where the last left it (``reckoning``; each period's acceleration is set
+        once), which is what the whole way from the fix computes, to rounding."""
         if not self.reckons or self.fix_wall is None:
             return telem
         t_k = k * self.period
-        t = max((self.fix_wall - self.started_wall) * self.time_scale,
-                t_k - ex.RECKON_INTERVALS * self.telemetry_interval)
+        t = start = max((self.fix_wall - self.started_wall) * self.time_scale,
+                        t_k - ex.RECKON_INTERVALS * self.telemetry_interval)
         if t >= t_k:
             return telem
-        (py, pz), (vy, vz) = telem.p[0].tolist(), telem.v[0].tolist()
         period, accels = self.period, self.accels
-        j = math.floor(t / period + 1e-9)
+        memo = self.reckoning
+        if memo is not None and memo[0] is telem and memo[1] == start and memo[2] <= k:
+            _, _, j, py, pz, vy, vz = memo  # the state at t_j, a period's start
+            t = j * period
+        else:
+            (py, pz), (vy, vz) = telem.p[0].tolist(), telem.v[0].tolist()
+            j = math.floor(t / period + 1e-9)
         while t < t_k:
             end = min((j + 1) * period, t_k)
             dt, accel = end - t, accels.get(j)
@@ -957,6 +967,7 @@ class Agent:
                 py, pz = py + (vy + 0.5 * ay * dt) * dt, pz + (vz + 0.5 * az * dt) * dt
                 vy, vz = vy + ay * dt, vz + az * dt
             t, j = end, j + 1
+        self.reckoning = (telem, start, k, py, pz, vy, vz)
         both = np.array([[py, pz], [vy, vz]])
         return ex.Telemetry(both[:1], both[1:])
 

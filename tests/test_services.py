@@ -879,7 +879,12 @@ def test_a_real_time_agent_flies_on_telemetry_at_its_rate_dead_reckoned_to_each_
         return record(self, t)
 
     def agent_reckoned(self, telem, k):
-        out = reckoned(self, telem, k)
+        memo, self.reckoning = self.reckoning, None
+        whole = reckoned(self, telem, k)  # the whole way from the fix, for comparison
+        self.reckoning = memo
+        out = reckoned(self, telem, k)  # on from where the last call left it
+        # the same but for rounding (a fix right at a period's start: one step or two)
+        assert np.abs(out.p - whole.p).max() < 1e-12 and np.abs(out.v - whole.v).max() < 1e-12
         used.append((self.i, k, out))
         raw.append((self.i, k, telem))
         return out
