@@ -1050,11 +1050,11 @@ class Agent:
         if ranges is not None:
             directions = ray_directions(telem.v, self.sc.motion.sensor)
             self.push = repulsion(ranges, directions, self.sc.motion)
+        _prune(self.telemetry, k)  # (what period k uses is passed in)
+        _prune(self.scans, k)
         if k < self.next_setpoint:
             if self.reckons:
                 self.accels[k] = self.accels.get(k - 1)  # the last setpoint's, flown on
-            _prune(self.telemetry, k)
-            _prune(self.scans, k)
             return []
         self.next_setpoint = k + self.setpoint_every
         t_next = t + self.setpoint_every * self.period
@@ -1072,10 +1072,7 @@ class Agent:
                     del self.accels[old]
         self.last_setpoint = self._setpoint_message(cmd.accel, round((t + self.period) * 1e3),
                                                     cmd)
-        setpoint = ("vehicle", self.vehicle_link.encode(self.last_setpoint), None)
-        _prune(self.telemetry, k)
-        _prune(self.scans, k)
-        return [setpoint]
+        return [("vehicle", self.vehicle_link.encode(self.last_setpoint), None)]
 
     def _guarded(self, cmd: ex.Command, telem: ex.Telemetry) -> ex.Command:
         """The command within the scenario's [safety] limits (chaoslink.safety)."""
