@@ -57,7 +57,12 @@ k is computed when r_k comes (before t_k, on copies of the state), and at t_k th
 sends that sample alone; the period's record and setpoint follow on its loop's next
 wake-up, the one r_(k+1) brings (or half a period after t_k, if r is that late). What is
 computed is what it would be all at t_k (a late r_k is used at t_k, as before), from
-the telemetry of t_k. On two cores with twenty agents, each its own process, the
+the telemetry of t_k. At t_k itself only the sample goes out: the latest fix is taken
+then and carried on to t_k with the rest; telemetry that came while the agent waited is
+decoded after the sample (``timer_first``: chaoslink.transport.serve), a fix that came
+before t_k still the period's; and the state's bounds are checked when it is computed
+ahead (a state beyond them is computed again at t_k, which stops the run by name). Each
+fifth period of 100 Hz began with its vehicle's telemetry to decode, before the sample. On two cores with twenty agents, each its own process, the
 difference is the emulator's wait for the last sample: twenty agents' whole periods
 before, twenty sends now. (The rest on the loop's next turn at once, as it was at
 first, kept each agent's wake-up at t_k as long as before: the agents' samples went
@@ -189,6 +194,11 @@ class Samples:
 
 class Agent:
     """The sans-I/O agent of vehicle ``index`` (see the module docstring)."""
+
+    # real time: on a wake-up by the clock alone, the period's sample goes out before the
+    # telemetry that came meanwhile is decoded (chaoslink.transport.serve); a fix that
+    # came before t_k is still the period's (_from_vehicle)
+    timer_first = True
 
     def __init__(self, scenario, index: int, *, lockstep: bool = True, time_scale: float = 1.0,
                  adapter: Adapter | None = None, tlog=None, part=None,
@@ -343,7 +353,10 @@ class Agent:
         else:
             for message in self.medium_link.receive(data):
                 self._from_medium(message, now)
-        if self.state == "flying":
+        if self.state == "flying" and not (link == "vehicle" and self.rest is not None
+                                           and self.rest_waits):
+            # (a period's rest waits for the loop's next wake-up: not at t_k, where the
+            # telemetry is handed over after the sample went out)
             out.extend(self._lockstep(now) if self.lockstep else self._realtime(now))
         return self._logged(out)
 
@@ -431,7 +444,12 @@ class Agent:
             self.last_telemetry_wall = self.fix_wall = now
             if self.shifted:
                 local = local + self.origin
-            self.telemetry[tick] = ex.Telemetry(local, velocity)
+            self.telemetry[tick] = telem = ex.Telemetry(local, velocity)
+            if self.rest is not None and now < self._wall_of(self.rest[0]):
+                # it came before t_k, handed over after the period's sample went out: the
+                # period's fix (serve's timer_first)
+                k, _, *rest = self.rest
+                self.rest = (k, (telem, now), *rest)
             if self.state in ("configuring", "taking_off"):
                 return again + self._advance_state(now)
             return again
@@ -466,7 +484,13 @@ class Agent:
                 return []
             if not self.lockstep:
                 self.scans.clear()
-            self.scans[self._tick_of_ms(message.time_usec / 1000.0)] = self._ranges(message)
+            self.scans[self._tick_of_ms(message.time_usec / 1000.0)] = ranges = \
+                self._ranges(message)
+            if self.rest is not None and now < self._wall_of(self.rest[0]) and \
+                    self.scan_ticks and self.rest[0] % self.scan_ticks == 0:  # came before t_k,
+                # of a period that scans: the period's
+                k, fix, _, *rest = self.rest
+                self.rest = (k, fix, ranges, *rest)
         return []
 
     def _vehicle_rebooted(self, boot_ms: int):
@@ -920,20 +944,27 @@ class Agent:
                 break  # r for this period may still come: wait for it, up to the grace
             if now > self._wall_of(k + 1):
                 self.overruns += 1
-            telem = self._reckoned(self.telemetry[max(self.telemetry)], k) \
-                if self.telemetry else ex.Telemetry(np.zeros((1, 2)), np.zeros((1, 2)))
+            fix = (self.telemetry[max(self.telemetry)] if self.telemetry else None,
+                   self.fix_wall)  # the latest at t_k, carried on to t_k when it is flown
             scan = self.scans[max(self.scans)] if self.scans else None
             scan = scan if self.scan_ticks and k % self.scan_ticks == 0 else None
             signal = self._signal_at(k)
             ahead, self.ahead = self.ahead, None
             if ahead is not None and ahead[0] == k and ahead[1] == signal[0]:
-                self.rest = (k, telem, scan, signal, (self.x, self.m, self.n))
+                self.rest = (k, fix, scan, signal, (self.x, self.m, self.n))
                 out.append(self._sample_ahead(k, ahead, now))
                 break  # the sample alone, now; the rest of the period on the next turn
-            out.extend(self._period(k, telem, scan, signal, now))
+            out.extend(self._period(k, self._flown_on(k, *fix), scan, signal, now))
         return out
 
-    def _reckoned(self, telem: ex.Telemetry, k: int) -> ex.Telemetry:
+    def _flown_on(self, k: int, telem: ex.Telemetry | None, fix_wall: float | None):
+        """Real time: what period k flies on, the latest telemetry at t_k (none yet:
+        zeros) carried on to t_k (:meth:`_reckoned`)."""
+        if telem is None:
+            return ex.Telemetry(np.zeros((1, 2)), np.zeros((1, 2)))
+        return self._reckoned(telem, k, fix_wall)
+
+    def _reckoned(self, telem: ex.Telemetry, k: int, fix_wall: float | None) -> ex.Telemetry:
         """Real time: the latest telemetry carried on from when it came to t_k, by its
         velocity and the accelerations commanded since, period by period (a position or
         velocity setpoint's period: by the velocity alone); for ex.RECKON_INTERVALS telemetry
@@ -941,11 +972,14 @@ class Agent:
 
         The same telemetry is carried on to each period until the next comes: each time
         on from where the last left it (``reckoning``; each period's acceleration is set
-        once), which is what the whole way from the fix computes, to rounding."""
-        if not self.reckons or self.fix_wall is None:
+        once), which is what the whole way from the fix computes, to rounding.
+
+        ``fix_wall``: when ``telem`` came (the latest at t_k; computed for the period's
+        rest, after its sample went out, when a newer one may have come)."""
+        if not self.reckons or fix_wall is None:
             return telem
         t_k = k * self.period
-        t = start = max((self.fix_wall - self.started_wall) * self.time_scale,
+        t = start = max((fix_wall - self.started_wall) * self.time_scale,
                         t_k - ex.RECKON_INTERVALS * self.telemetry_interval)
         if t >= t_k:
             return telem
@@ -974,9 +1008,14 @@ class Agent:
     def _compute_ahead(self, k: int, r: float) -> None:
         """Real time: period k's chaos half as soon as r_k is in, on copies of the state;
         at t_k only its sample is left to send (:meth:`_sample_ahead`). What is computed
-        is what :meth:`_chaos` would compute at t_k from the same r_k."""
+        is what :meth:`_chaos` would compute at t_k from the same r_k. A state beyond its
+        bounds leaves nothing ahead: at t_k :meth:`_chaos` computes it again, and stops
+        the run by name."""
         x, m, n = self.x.copy(), self.m.copy(), self.n.copy()
         K.chaos_steps(self.prm, x, m, n, np.array([r]), self.k_ex)
+        if not _bounded(x, m, n):
+            self.ahead = None
+            return
         h, sigma = ex.transmit_one(x, m, n, self.sc)
         message = chaos_tx(self.i, (k + 1) * self.period, h, sigma)
         self.ahead = (k, r, (x, m, n), message, self.medium_link.encode(message))
@@ -986,9 +1025,6 @@ class Agent:
         sample goes out first, before anything else of the period is done (the emulator,
         and so every agent, waits on it)."""
         _, _, (x, m, n), message, data = ahead
-        if not _bounded(x, m, n):
-            self.rest = None
-            self._chaos(k, self.signal[k])  # raises, as it does at t_k
         self.x, self.m, self.n = x, m, n
         self.tick = k + 1
         self.sent_at[self.tick] = now
@@ -999,7 +1035,8 @@ class Agent:
     def _rest(self):
         """What is left of a period whose sample went out first: its record (of the
         state at t_k) and its setpoint."""
-        (k, telem, scan, signal, before), self.rest = self.rest, None
+        (k, fix, scan, signal, before), self.rest = self.rest, None
+        telem = self._flown_on(k, *fix)
         if k % self.rec_ticks == 0:
             self._record(k * self.period, np.array([signal[0]]), *before)
         _prune(self.signal, k)
@@ -1195,6 +1232,8 @@ class AgentGroup:
     a swarm of 50 at 100 Hz spent 113-127 µs of CPU a period in ``deadline`` and
     ``passive``; 28-29 this way (``tools/phases.py --size 50``, interleaved), about 2 %
     of the group's CPU."""
+
+    timer_first = True  # its agents' samples out first (Agent.timer_first)
 
     def __init__(self, agents: list[Agent], part: GroupPart | None = None) -> None:
         self.agents = {agent.i: agent for agent in agents}

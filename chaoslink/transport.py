@@ -335,6 +335,8 @@ class Service(Protocol):
     def done(self) -> bool: ...
     def idle(self) -> None: ...  # optional: called with nothing left to send
     def passive(self) -> frozenset[str]: ...  # optional: links that need not wake it (now)
+    # optional, ``timer_first = True``: on a wake-up by the clock alone, its timer before
+    # what its passive links hold (:func:`serve`)
 
 
 class Stalls:
@@ -379,7 +381,13 @@ def serve(service: Service, transports: dict[str, Transport], *,
     so handed a time before the one its last timer call was: the time of each event,
     not of its handling. Without it (lockstep: the clock is the swarm's, not the wall's)
     each datagram is handed over as it is read, and no link is passive. ``stalls``
-    counts the loop's late and long wake-ups (:class:`Stalls`)."""
+    counts the loop's late and long wake-ups (:class:`Stalls`).
+
+    A service whose ``timer_first`` is true has its timer called first on a wake-up by
+    the clock alone (no link that wakes it ready), and what its passive links hold
+    handed over after: a real-time agent's sample of t_k goes out before the telemetry
+    that came meanwhile is decoded (the agent takes a fix that came before t_k as
+    the period's, handed over later or not)."""
     waking = selectors.DefaultSelector()   # the links that wake the loop
     quiet = selectors.DefaultSelector()    # passive ones, read on every wake-up
     for name, transport in transports.items():
@@ -390,6 +398,7 @@ def serve(service: Service, transports: dict[str, Transport], *,
     limits = _limits(transports)
     passive_now = getattr(service, "passive", None) if stamped else None
     passive: frozenset[str] = frozenset()
+    timer_first = bool(getattr(service, "timer_first", False))
     try:
         while not service.done() and not stop():
             if passive_now is not None:
@@ -407,8 +416,12 @@ def serve(service: Service, transports: dict[str, Transport], *,
                 # continued) returns nothing once its timeout is past (PEP 475), whatever
                 # came meanwhile; read that now, not on the next wake-up
                 ready = waking.select(0)
+            after = None  # passive links' datagrams handed over after the timer
             if passive:
-                ready += quiet.select(0)
+                if timer_first and not ready:
+                    after = quiet.select(0)
+                else:
+                    ready += quiet.select(0)
             if ready and stamped:
                 came = _hand_over(service, transports, ready, stamped, woke, passive, limits)
                 due = max(asked, min(due, came))  # ... a datagram that wakes it came
@@ -421,6 +434,8 @@ def serve(service: Service, transports: dict[str, Transport], *,
             if stalls is not None and woke - due > stalls.threshold:
                 stalls.note("late", due, woke - due)
             _send(transports, service.on_timer(clock()), limits)
+            if after:
+                _hand_over(service, transports, after, stamped, woke, passive, limits)
             if idle is not None:
                 idle()
             if stalls is not None and (spent := clock() - woke) > stalls.threshold:

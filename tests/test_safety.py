@@ -94,6 +94,36 @@ def test_an_agent_whose_oscillator_diverges_stops_by_name_not_in_silence():
         _swarm(scenario, "ardupilot", max_time=1e4)
 
 
+def test_a_real_time_agent_whose_state_diverges_ahead_stops_by_name_at_its_period(
+        monkeypatch):
+    """Real time computes a period's chaos half ahead, when r comes. A state that leaves
+    its bounds there is not sent: at t_k the period is computed again and the agent stops
+    by name, as in lockstep (here agent 2's state at t_40 is made infinite, just before
+    its period 40 is computed ahead)."""
+    from chaoslink.agent import Agent
+
+    scenario = load_scenario("five-robots", {"duration": 2.0, "coupling": "sampled",
+                                             "exchange_period": 0.01, "record_interval": 0.1})
+    compute_ahead, sample_ahead = Agent._compute_ahead, Agent._sample_ahead
+    sent = []
+
+    def ahead(self, k, r):
+        if self.i == 2 and k == 40:
+            self.x[0, 0] = np.inf
+        return compute_ahead(self, k, r)
+
+    def sample(self, k, computed, now):
+        sent.append((self.i, k))
+        return sample_ahead(self, k, computed, now)
+
+    monkeypatch.setattr(Agent, "_compute_ahead", ahead)
+    monkeypatch.setattr(Agent, "_sample_ahead", sample)
+    with pytest.raises(SimulationError, match=r"agent 2 became non-finite by t = 0\.41 "):
+        _swarm(scenario, "px4", lockstep=False, max_time=60.0, step=0.002)
+    assert (2, 39) in sent and (2, 40) not in sent  # sent ahead until then, never the bad one
+    assert {(i, 39) for i in range(5)} <= set(sent)
+
+
 def test_dry_run_is_a_preflight_that_checks_the_vehicle_and_the_chaos_link(tmp_path):
     """Real plant (an ArduPilot rover, 4 s without a position estimate), medium and agent
     processes over UDP. --dry-run waits for the estimate, sends five probes through the

@@ -878,11 +878,11 @@ def test_a_real_time_agent_flies_on_telemetry_at_its_rate_dead_reckoned_to_each_
         truth[round(t / 0.01)] = (self.p.copy(), self.v.copy())
         return record(self, t)
 
-    def agent_reckoned(self, telem, k):
+    def agent_reckoned(self, telem, k, fix_wall):
         memo, self.reckoning = self.reckoning, None
-        whole = reckoned(self, telem, k)  # the whole way from the fix, for comparison
+        whole = reckoned(self, telem, k, fix_wall)  # the whole way from the fix, to compare
         self.reckoning = memo
-        out = reckoned(self, telem, k)  # on from where the last call left it
+        out = reckoned(self, telem, k, fix_wall)  # on from where the last call left it
         # the same but for rounding (a fix right at a period's start: one step or two)
         assert np.abs(out.p - whole.p).max() < 1e-12 and np.abs(out.v - whole.v).max() < 1e-12
         used.append((self.i, k, out))
@@ -916,6 +916,39 @@ def test_a_real_time_agent_flies_on_telemetry_at_its_rate_dead_reckoned_to_each_
     formation = load_scenario("formation", {"coupling": "sampled", "exchange_period": 0.01})
     assert Agent(formation, 0, lockstep=False).telemetry_interval == 0.01
     assert Medium(formation, lockstep=False).position_interval == 0.01
+
+
+@pytest.mark.parametrize("lockstep", [False, True])
+def test_the_vehicles_telemetry_is_spread_over_the_periods_of_its_interval(lockstep):
+    """Real time at 100 Hz, telemetry at 20 Hz: each period carries one vehicle's
+    LOCAL_POSITION_NED and GLOBAL_POSITION_INT of five-robots' five, each vehicle's
+    every fifth period (from period i mod 5 on), not all five vehicles' in one period
+    of every five. Lockstep: every vehicle's every period, as before."""
+    scenario = load_scenario("five-robots", {"duration": 1.0, "coupling": "sampled",
+                                             "exchange_period": 0.01, "record_interval": 0.1})
+    bus, parser = Bus(), ardupilotmega.MAVLink(None)
+    parser.robust_parsing = True
+    sent = collections.defaultdict(list)  # (message, vehicle) -> periods it left the plant
+
+    def watch(src, dst, data):
+        plant = bus.services.get("plant")
+        if src[0] == "plant" and plant is not None and plant.started:
+            for message in parser.parse_buffer(data) or []:
+                kind = message.get_type()
+                if kind in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
+                    sent[kind, message.get_srcSystem() - 1].append(round(plant.sim / 0.01))
+
+    _, _, medium, agents = _swarm(scenario, "px4", tap=watch, bus=bus, lockstep=lockstep,
+                                  max_time=60.0, step=0.002)
+    assert medium.finished and all(a.done() for a in agents)
+    for kind in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
+        for i in range(5):
+            periods = sorted(set(sent[kind, i]))
+            assert len(periods) >= (90 if lockstep else 18)
+            if lockstep:
+                assert np.all(np.diff(periods) == 1)
+            else:
+                assert periods[0] == i and np.all(np.diff(periods) == 5)
 
 
 def test_a_real_time_agent_streams_its_setpoints_at_its_rate_each_flown_until_the_next(

@@ -296,6 +296,49 @@ def test_a_passive_link_never_wakes_the_loop_and_is_read_first_in_the_order_thin
         stop()
 
 
+class _TimerFirst(_Kept):
+    """A :class:`_Kept` whose timer goes first on a wake-up by the clock alone (as a
+    real-time agent's), each of its timer ticks kept as ("timer", …) among the datagrams."""
+
+    timer_first = True
+
+    def on_timer(self, now):
+        if now >= self.next_timer:
+            self.got.append(("timer", b"", now, time.monotonic()))
+        return super().on_timer(now)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SO_TIMESTAMPNS: Linux")
+def test_a_timer_first_service_has_its_timer_before_what_its_passive_links_hold():
+    """On a wake-up by the clock alone the timer comes first, then what the passive link
+    holds, at the time it came (before the timer's); with a datagram that wakes the loop,
+    everything in the order it came, as for any service."""
+    service = _TimerFirst(passive={"quiet"})
+    send, wait_for, stop = _serving(service, ["quiet", "loud"])
+    try:
+        send("loud", b"warm")
+        wait_for(1)
+        ticks = len([g for g in service.got if g[0] == "timer"])
+        while len([g for g in service.got if g[0] == "timer"]) == ticks:
+            time.sleep(0.002)  # just after a timer's wake-up: 0.3 s to the next
+        start = len(service.got)
+        sent = send("quiet", b"alone")
+        wait_for(start + 2)
+        (l1, _, now1, _), (l2, d2, now2, _) = service.got[start:start + 2]
+        assert (l1, l2, d2) == ("timer", "quiet", b"alone")
+        assert abs(now2 - sent) < 0.02 and now2 < now1
+        start = len(service.got)
+        quiet = send("quiet", b"q")
+        time.sleep(0.02)
+        send("loud", b"l")
+        wait_for(start + 2)
+        assert [(g[0], g[1]) for g in service.got[start:start + 2]] == [
+            ("quiet", b"q"), ("loud", b"l")]
+        assert abs(service.got[start][2] - quiet) < 0.02
+    finally:
+        stop()
+
+
 def test_the_loop_counts_a_wake_up_later_than_it_asked_for_and_one_that_took_long():
     """A late wake-up (here the loop's clock jumps 0.1 s while it waits for its timer: as
     it reads when the process was not run) and a long one (a datagram that keeps the
