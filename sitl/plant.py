@@ -20,7 +20,9 @@ behaves like an autopilot:
   finder, 72 sectors) on the simulation clock, each at an interval a peer can set with
   MAV_CMD_SET_MESSAGE_INTERVAL, or once with MAV_CMD_REQUEST_MESSAGE (in lockstep, param3 = 1
   asks for the one stamped param2 = time_boot_ms, kept for the last periods: the plant
-  may have flown on before an emulator finds it lost a position);
+  may have flown on before an emulator finds it lost a position); in real time the
+  vehicles' streams of one interval spread over the periods it spans (vehicle i's from
+  period i mod their number), as autopilots booted at their own times send theirs;
 * COMMAND_LONG arm/disarm, DO_SET_MODE, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, answered
   with COMMAND_ACK; PX4's OFFBOARD is refused until setpoints have streamed for 1 s;
 * MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (param1 = 1, real time only): the vehicle is silent
@@ -746,7 +748,12 @@ class Plant:
                 due_to = []
                 for peer, streams in vehicle.peers.items():
                     interval = streams.intervals.get(msg_id, default)
-                    if interval is not None and due_by >= streams.next_due.get(msg_id, 0.0):
+                    if interval is None:
+                        continue
+                    due = streams.next_due.get(msg_id)
+                    if due is None:  # (its first)
+                        due = streams.next_due[msg_id] = self._first_due(vehicle, interval)
+                    if due_by >= due:
                         streams.next_due[msg_id] = sim + interval
                         due_to.append(peer)
                 if due_to or (msg_id == ALWAYS_KEPT and t_ms is not None):
@@ -761,6 +768,19 @@ class Plant:
                         while len(history) > HISTORY:
                             del history[next(iter(history))]
         return out
+
+    def _first_due(self, vehicle: Vehicle, interval: float) -> float:
+        """When a stream's first message is due: at once in lockstep; in real time the
+        vehicles' streams of one interval are spread over the periods it spans (vehicle
+        i's from period i mod their number on), as a fleet's autopilots, booted at their
+        own times, send theirs. All at once, every vehicle's telemetry came in one
+        period of every few: at 20 Hz and 100 Hz, each fifth period began with forty
+        datagrams from the plant, twenty agents and the emulator each decoding theirs
+        before the period's samples went out."""
+        if self.lockstep:
+            return 0.0
+        slots = max(1, int(interval / self.period + 1e-9))
+        return self.sim + (vehicle.index % slots) * self.period
 
     def _send(self, vehicle: Vehicle, message, peer=None):
         return (self.link(vehicle.index), vehicle.endpoint.encode(message), peer)
