@@ -468,6 +468,7 @@ def main() -> int:
               "deadline is a period whose r was not in half a period after it was due")
         print(f"{'N':>4} {'Hz':>5} {'agents/proc':>11} {'p50 ms':>8} {'p99 ms':>8} "
               f"{'max ms':>8} {'missed':>14} {'overruns':>9} {'held':>6} {'skipped':>8}")
+        realtime_cpu = []
         for spec in args.realtime:
             count, _, rest = spec.partition("@")
             rate, _, per = rest.partition("x")
@@ -481,6 +482,18 @@ def main() -> int:
             print(f"{count:>4} {rate:>5} {per:>11} {rt['latency_ms_p50']:>8.2f} "
                   f"{rt['latency_ms_p99']:>8.2f} {rt['latency_ms_max']:>8.2f} {missed:>14} "
                   f"{rt['overruns']:>9} {rt['held_periods']:>6} {rt['skipped_periods']:>8}",
+                  flush=True)
+            realtime_cpu.append((count, rate, per, run["cpu_per_period"]))
+        print("\nCPU per period in those runs (µs, as above; 'cores busy': all of it over "
+              "the period)")
+        print(f"{'N':>4} {'Hz':>5} {'agents/proc':>11} {'plant':>8} {'emulator':>9} "
+              f"{'per agent':>10} {'all':>8} {'cores busy':>11}")
+        for count, rate, per, cpu in realtime_cpu:
+            if cpu is None:
+                continue
+            total = cpu["plant"] + cpu["medium"] + cpu["agents"]
+            print(f"{count:>4} {rate:>5} {per:>11} {cpu['plant']:>8.0f} {cpu['medium']:>9.0f} "
+                  f"{cpu['agents'] / count:>10.0f} {total:>8.0f} {total * rate / 1e6:>11.2f}",
                   flush=True)
     return 0
 
