@@ -596,7 +596,8 @@ def realtime_figures(agents: list[dict], channel: dict, period: float,
         if agents else np.zeros(0)
     ms = (lambda q: round(float(np.percentile(latency, q)) * 1e3, 3)) if latency.size else \
         (lambda q: None)
-    return {"latency_ms_p50": ms(50), "latency_ms_p99": ms(99), "latency_ms_max": ms(100),
+    return {"latency_ms_p50": ms(50), "latency_ms_p90": ms(90), "latency_ms_p99": ms(99),
+            "latency_ms_max": ms(100),
             "replies": int(latency.size), "periods": sum(a["periods"] for a in agents),
             "missed_deadlines": sum(a["missed"] for a in agents),
             # of them, r missing for longer than exchange.HOLD_TIME: run without r

@@ -16,8 +16,8 @@
    t_(k+1) for r_k, and the setpoint runs at most one period ahead (the swarm's lockstep
    does that; a limit that did not would be no limit).
 3. Real time: N vehicles at an exchange rate (100 Hz: exchange period = dt = 0.01, time
-   scale 1): agent → emulator → agent latency p50/p99 over every period of every agent,
-   and the periods whose r was not in by its deadline (half a period of grace);
+   scale 1): agent → emulator → agent latency p50/p90/p99 over every period of every
+   agent, and the periods whose r was not in by its deadline (half a period of grace);
    held: periods relayed with a sample held; skipped: periods the emulator, left
    behind, never relayed.
 
@@ -466,8 +466,9 @@ def main() -> int:
         print(f"\nreal time (time scale 1, {args.realtime_duration:g} s each): "
               "agent → medium → agent latency over every period of every agent; a missed "
               "deadline is a period whose r was not in half a period after it was due")
-        print(f"{'N':>4} {'Hz':>5} {'agents/proc':>11} {'p50 ms':>8} {'p99 ms':>8} "
-              f"{'max ms':>8} {'missed':>14} {'overruns':>9} {'held':>6} {'skipped':>8}")
+        print(f"{'N':>4} {'Hz':>5} {'agents/proc':>11} {'p50 ms':>8} {'p90 ms':>8} "
+              f"{'p99 ms':>8} {'max ms':>8} {'missed':>14} {'overruns':>9} {'held':>6} "
+              f"{'skipped':>8}")
         realtime_cpu = []
         for spec in args.realtime:
             count, _, rest = spec.partition("@")
@@ -480,8 +481,9 @@ def main() -> int:
             rt = run["summary"]["swarm"]["realtime"]
             missed = f"{rt['missed_deadlines']}/{rt['periods']}"
             print(f"{count:>4} {rate:>5} {per:>11} {rt['latency_ms_p50']:>8.2f} "
-                  f"{rt['latency_ms_p99']:>8.2f} {rt['latency_ms_max']:>8.2f} {missed:>14} "
-                  f"{rt['overruns']:>9} {rt['held_periods']:>6} {rt['skipped_periods']:>8}",
+                  f"{rt['latency_ms_p90']:>8.2f} {rt['latency_ms_p99']:>8.2f} "
+                  f"{rt['latency_ms_max']:>8.2f} {missed:>14} {rt['overruns']:>9} "
+                  f"{rt['held_periods']:>6} {rt['skipped_periods']:>8}",
                   flush=True)
             realtime_cpu.append((count, rate, per, run["cpu_per_period"]))
         print("\nCPU per period in those runs (µs, as above; 'cores busy': all of it over "
