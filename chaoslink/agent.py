@@ -954,12 +954,15 @@ class Agent:
                 self.rest = (k, fix, scan, signal, (self.x, self.m, self.n))
                 out.append(self._sample_ahead(k, ahead, now))
                 break  # the sample alone, now; the rest of the period on the next turn
-            out.extend(self._period(k, self._flown_on(k, *fix), scan, signal, now))
+            out.extend(self._period(k, self._flown_on(k, scan, *fix), scan, signal, now))
         return out
 
-    def _flown_on(self, k: int, telem: ex.Telemetry | None, fix_wall: float | None):
+    def _flown_on(self, k: int, ranges, telem: ex.Telemetry | None, fix_wall: float | None):
         """Real time: what period k flies on, the latest telemetry at t_k (none yet:
-        zeros) carried on to t_k (:meth:`_reckoned`)."""
+        zeros) carried on to t_k (:meth:`_reckoned`); None on a period that neither
+        sends a setpoint nor scans (:meth:`_motion` uses none there: 4 of 5 at 100 Hz)."""
+        if ranges is None and k < self.next_setpoint:
+            return None
         if telem is None:
             return ex.Telemetry(np.zeros((1, 2)), np.zeros((1, 2)))
         return self._reckoned(telem, k, fix_wall)
@@ -1036,7 +1039,7 @@ class Agent:
         """What is left of a period whose sample went out first: its record (of the
         state at t_k) and its setpoint."""
         (k, fix, scan, signal, before), self.rest = self.rest, None
-        telem = self._flown_on(k, *fix)
+        telem = self._flown_on(k, scan, *fix)
         if k % self.rec_ticks == 0:
             self._record(k * self.period, np.array([signal[0]]), *before)
         _prune(self.signal, k)
@@ -1079,10 +1082,10 @@ class Agent:
         self.motion_tick = k + 1
         return [*self._motion(k, telem, ranges, signal[1]), *self._chaos(k, signal, now)]
 
-    def _motion(self, k: int, telem: ex.Telemetry, ranges, relay) -> list:
+    def _motion(self, k: int, telem: ex.Telemetry | None, ranges, relay) -> list:
         """The setpoint for [t_k, t_{k+s}] from the telemetry (and relay) of t_k, s being
         ``setpoint_every`` (1 in lockstep): none on the periods between, where the
-        vehicle flies the last one on."""
+        vehicle flies the last one on (``telem`` may be None on them, if none scans)."""
         t = k * self.period
         if ranges is not None:
             directions = ray_directions(telem.v, self.sc.motion.sensor)

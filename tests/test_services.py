@@ -907,7 +907,8 @@ def test_a_real_time_agent_flies_on_telemetry_at_its_rate_dead_reckoned_to_each_
 
     p_used, v_used = errors(used)
     p_raw, v_raw = errors(raw)
-    assert len(p_used) > 5 * 150  # every agent's periods after the first
+    # every agent's periods that fly on it (a setpoint's: one in five) after the first
+    assert len(p_used) > 5 * 150 // 5 and all(k % 5 == 0 for _, k, _ in used)
     print(f"position error: carried on {np.median(p_used):.2e} (max {p_used.max():.2e}), "
           f"as it came {np.median(p_raw):.2e}; velocity {np.median(v_used):.2e} and "
           f"{np.median(v_raw):.2e}")
