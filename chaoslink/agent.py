@@ -58,18 +58,18 @@ sends that sample alone; the period's record and setpoint follow on its loop's n
 wake-up, the one r_(k+1) brings (or half a period after t_k, if r is that late). What is
 computed is what it would be all at t_k (a late r_k is used at t_k, as before), from
 the telemetry of t_k. At t_k itself only the sample goes out: the latest fix is taken
-then and carried on to t_k with the rest; telemetry that came while the agent waited is
-decoded after the sample (``timer_first``: chaoslink.transport.serve), a fix that came
-before t_k still the period's; and the state's bounds are checked when it is computed
-ahead (a state beyond them is computed again at t_k, which stops the run by name). Each
-fifth period of 100 Hz began with its vehicle's telemetry to decode, before the sample. On two cores with twenty agents, each its own process, the
-difference is the emulator's wait for the last sample: twenty agents' whole periods
-before, twenty sends now. (The rest on the loop's next turn at once, as it was at
-first, kept each agent's wake-up at t_k as long as before: the agents' samples went
-out spread over 2.5-3.8 ms of a period, median, most of their latency: 20 agents at
-100 Hz, read from their latencies of 20 s runs. Agents sharing a process
-(:class:`AgentGroup`) send a period's samples as one datagram before any rest, and do
-the rests at once.)
+then and carried on to t_k with the rest (on the periods that fly on it: a setpoint's, a
+scan's); telemetry that came while the agent waited is decoded after the sample
+(``timer_first``: chaoslink.transport.serve), a fix that came before t_k still the
+period's; the state's bounds are checked when it is computed ahead (a state beyond them
+is computed again at t_k, which stops the run by name). On two cores with twenty agents,
+each its own process, the difference is the emulator's wait for the last sample: twenty
+agents' whole periods before, twenty sends now. (The rest on the loop's next turn at
+once, as it was at first, kept each agent's wake-up at t_k as long as before: the
+agents' samples went out spread over 2.5-3.8 ms of a period, median, most of their
+latency: 20 agents at 100 Hz, read from their latencies of 20 s runs. Agents sharing a
+process (:class:`AgentGroup`) send a period's samples as one datagram before any rest,
+and do the rests at once.)
 
 In real time an r that is late or lost is replaced by the latest one (zero-order hold)
 for at most ``exchange.HOLD_TIME`` time units; beyond it the period has no r (r = 0):
