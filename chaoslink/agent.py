@@ -445,9 +445,7 @@ class Agent:
             if self.shifted:
                 local = local + self.origin
             self.telemetry[tick] = telem = ex.Telemetry(local, velocity)
-            if self.rest is not None and now < self._wall_of(self.rest[0]):
-                # it came before t_k, handed over after the period's sample went out: the
-                # period's fix (serve's timer_first)
+            if self._before_rest(now):  # the period's fix
                 k, _, *rest = self.rest
                 self.rest = (k, (telem, now), *rest)
             if self.state in ("configuring", "taking_off"):
@@ -486,9 +484,7 @@ class Agent:
                 self.scans.clear()
             self.scans[self._tick_of_ms(message.time_usec / 1000.0)] = ranges = \
                 self._ranges(message)
-            if self.rest is not None and now < self._wall_of(self.rest[0]) and \
-                    self.scan_ticks and self.rest[0] % self.scan_ticks == 0:  # came before t_k,
-                # of a period that scans: the period's
+            if self._before_rest(now) and self._scan_due(self.rest[0]):  # the period's scan
                 k, fix, _, *rest = self.rest
                 self.rest = (k, fix, ranges, *rest)
         return []
@@ -760,7 +756,7 @@ class Agent:
             if k < self.ticks_total and k not in self.telemetry:
                 out.append(self._command(mavlink.MAV_CMD_REQUEST_MESSAGE,
                                          mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED))
-            if k < self.ticks_total and self.scan_ticks and k % self.scan_ticks == 0 and \
+            if k < self.ticks_total and self._scan_due(k) and \
                     k not in self.scans:
                 out.append(self._command(mavlink.MAV_CMD_REQUEST_MESSAGE,
                                          mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE))
@@ -884,12 +880,22 @@ class Agent:
         return out
 
     def _motion_ready(self, k: int) -> bool:
-        scan_due = self.scan_ticks and k % self.scan_ticks == 0
+        scan_due = self._scan_due(k)
         return k in self.telemetry and not (scan_due and k not in self.scans) and \
             (not self.motion_needs_r or k in self.signal)
 
     def _wall_of(self, tick: int) -> float:
         return self.started_wall + tick * self.period / self.time_scale
+
+    def _scan_due(self, k: int) -> bool:
+        """Period k's motion takes a range scan (the leader kind's, every scan_ticks)."""
+        return bool(self.scan_ticks) and k % self.scan_ticks == 0
+
+    def _before_rest(self, now: float) -> bool:
+        """Real time: an input that came at ``now``, before t_k of the period whose rest
+        is still to come, handed over after its sample went out (serve's timer_first):
+        that period's input."""
+        return self.rest is not None and now < self._wall_of(self.rest[0])
 
     def _link_watch(self, now: float):
         """Real time: hold the vehicle while the chaos link is lost, resume when r is back.
@@ -947,7 +953,7 @@ class Agent:
             fix = (self.telemetry[max(self.telemetry)] if self.telemetry else None,
                    self.fix_wall)  # the latest at t_k, carried on to t_k when it is flown
             scan = self.scans[max(self.scans)] if self.scans else None
-            scan = scan if self.scan_ticks and k % self.scan_ticks == 0 else None
+            scan = scan if self._scan_due(k) else None
             signal = self._signal_at(k)
             ahead, self.ahead = self.ahead, None
             if ahead is not None and ahead[0] == k and ahead[1] == signal[0]:
