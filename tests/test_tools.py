@@ -321,3 +321,29 @@ def test_the_soak_s_probe_times_the_machine_s_wake_ups_on_time_monotonic_s_clock
     stalls = soak.probe_stalls(out)
     assert 500 <= len(stalls) <= 1001, out[-500:]
     assert all(before < ts < after and 0 <= late < 1.0 for ts, late in stalls)
+
+
+@pytest.mark.parametrize("per_process", [1, 2])
+def test_the_real_time_floor_answers_every_sample_and_counts_the_pattern_s_messages(
+        per_process):
+    """The real-time run's baseline, two vehicles at 50 Hz for 2 s in real processes over
+    UDP: every sample but each agent's last is answered (latencies within the run's
+    period), the 20 Hz telemetry, positions and setpoints flow, and each role's CPU per
+    period is counted."""
+    floor = _tool("bench_swarm").realtime_floor(2, 50.0, 2.0, BASE_PORT, per_process)
+    assert floor["periods"] == 2 * 99
+    # every sample answered but, on a loaded machine, one whose r came after its run ended
+    assert 2 * 95 <= floor["replies"] <= 2 * 99, floor
+    assert 0 < floor["latency_ms_p50"] <= floor["latency_ms_p99"] <= floor["latency_ms_max"]
+    assert floor["missed_deadlines"] <= floor["periods"]
+    # 100 periods at 50 Hz; telemetry at 20 Hz is every 2nd (round(50 / 20))
+    assert floor["messages"]["telemetry"] >= 2 * 45, floor["messages"]
+    assert floor["messages"]["positions"] >= 2 * 45, floor["messages"]
+    assert floor["messages"]["setpoints"] >= 2 * 45, floor["messages"]
+    assert all(us > 0 for us in floor["cpu_per_period"].values()), floor["cpu_per_period"]
+    assert sum(floor["cpu_per_period"].values()) <= 2.2 * 1e6 / 50
+
+
+def test_the_real_time_floor_refuses_a_run_too_short_to_time():
+    with pytest.raises(ValueError, match="period 50"):
+        _tool("bench_swarm").realtime_floor(2, 20.0, 2.0, BASE_PORT)

@@ -2,6 +2,7 @@
 
     python tools/bench_swarm.py [--sizes 5 20] [--periods 2000] [--repeats 3]
                                 [--realtime 20@100 5@100 20@20] [--realtime-duration 30]
+                                [--skip-realtime] [--skip-floor]
 
 1. Lockstep periods per second of ``chaoslink swarm`` (plant, channel emulator and one
    agent per vehicle, each its own process, real UDP on loopback) for a static ring of
@@ -20,6 +21,12 @@
    agent, and the periods whose r was not in by its deadline (half a period of grace);
    held: periods relayed with a sample held; skipped: periods the emulator, left
    behind, never relayed.
+4. The floor of each real-time run, right before it: the same processes and the same
+   message pattern on the clock (:func:`realtime_floor`: each agent's sample at t_k,
+   the emulator's relay when all are in or half a period after the first, telemetry,
+   positions and setpoints at 20 Hz spread as the plant spreads them, kernel stamps for
+   the latency as the swarm's loop takes them) and no dynamics: what the layout costs
+   on this machine before our services do anything (``--skip-floor``: none).
 
 Medians over ``--repeats`` for 1 and 2 (interleaved, so a noisy neighbour hits both).
 For both it also prints the CPU time per period of each part (user + system, every
@@ -36,11 +43,14 @@ import os
 import selectors
 import socket
 import statistics
+import struct
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT / "tests")]
@@ -407,6 +417,243 @@ class _LimitAgent:
         return samples
 
 
+# --------------------------------------------------------------------------- 3. the floor
+
+
+def realtime_floor(count: int, rate: float, duration: float, base_port: int,
+                   per_process: int = 1) -> dict:
+    """The real-time run's baseline: the bare message pattern of a real-time swarm of
+    ``count`` vehicles at ``rate`` Hz, in the same N + 2 processes (agents
+    ``per_process`` to a process), on the clock. Every agent sends its sample for
+    t_(k+1) at t_k and wants r for it by t_(k+1) plus half a period; the emulator
+    relays a period when every sample is in, or half a period after the first; the
+    vehicles' telemetry and positions and the agents' setpoints go at the swarm's 20 Hz,
+    the vehicles spread over the periods as the plant spreads them. No dynamics, no
+    estimator, no recording, no logs; the codec and the kernel's receive stamps are the
+    swarm's. Returns the latency percentiles (ms), the missed deadlines, the CPU per
+    period of each role (as :func:`cpu_per_period`) and how many of the 20 Hz messages
+    each end got."""
+    periods = round(duration * rate)
+    if periods <= 50:
+        raise ValueError(f"the floor's CPU is timed from period 50 on: {duration:g} s at "
+                         f"{rate:g} Hz is {periods} periods")
+    medium_port = base_port + 10 * count
+    common = [str(count), str(periods), str(base_port), str(medium_port), str(rate)]
+    me = [sys.executable, __file__, "--role"]
+    roles = ["rt-plant", "rt-medium"] + [f"rt-agent{i}+{min(per_process, count - i)}"
+                                         for i in range(0, count, per_process)]
+    procs = [subprocess.Popen(me + [role, *common], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True) for role in roles]
+    try:
+        for p in procs:  # every socket bound: nothing sent before it has a reader
+            if p.stdout.readline().strip() != "ready":
+                raise RuntimeError(f"a role of the real-time floor did not start: {p.args}")
+        start = time.monotonic() + 0.5  # (CLOCK_MONOTONIC: one clock for every process)
+        for p in procs:
+            p.stdin.write(f"{start!r}\n")
+            p.stdin.flush()
+        outs = [p.communicate(timeout=duration + 60)[0] for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+    results = [json.loads(out.strip().splitlines()[-1]) for out in outs]
+    per = 1e6 / (periods - 50)
+    latency = np.array([ms for r in results[2:] for ms in r["latency_ms"]])
+
+    def q(percent: float) -> float:  # (as the swarm's summary: sitl.swarm)
+        return float(np.percentile(latency, percent)) if latency.size else math.nan
+
+    return {"latency_ms_p50": q(50), "latency_ms_p90": q(90), "latency_ms_p99": q(99),
+            "latency_ms_max": q(100),
+            "replies": int(latency.size), "missed_deadlines": sum(r["missed"] for r in results[2:]),
+            "periods": sum(r["periods"] for r in results[2:]),
+            "held_periods": results[1]["held"],
+            "messages": {"telemetry": sum(r["telemetry"] for r in results[2:]),
+                         "positions": results[1]["fixes"],
+                         "setpoints": results[0]["setpoints"]},
+            "cpu_per_period": {"plant": per * results[0]["cpu"],
+                               "medium": per * results[1]["cpu"],
+                               "agents": per * sum(r["cpu"] for r in results[2:])}}
+
+
+SO_TIMESTAMPNS = 35  # Linux (chaoslink.transport's)
+
+
+def _stamped(sock: socket.socket) -> list[tuple[bytes, tuple, float]]:
+    """Every datagram queued on ``sock`` (non-blocking), with the time the kernel got it
+    on time.monotonic's clock (as chaoslink.transport hands them to the swarm's
+    services)."""
+    out = []
+    offset = time.time() - time.monotonic()
+    while True:
+        try:
+            data, ancillary, _, peer = sock.recvmsg(2048, 64)
+        except BlockingIOError:
+            return out
+        at = time.monotonic()
+        for level, kind, value in ancillary:
+            if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+                seconds, nanoseconds = struct.unpack_from("qq", value)
+                at = min(at, seconds + nanoseconds * 1e-9 - offset)
+        out.append((data, peer, at))
+
+
+def _rt_socket(port: int) -> socket.socket:
+    s = _bound(port)
+    s.setblocking(False)
+    s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    return s
+
+
+def _rt_role(role: str, count: int, periods: int, base_port: int, medium_port: int,
+             rate: float) -> None:
+    """One process of :func:`realtime_floor`. Ports: vehicle i base + 10 i, its agent's
+    links base + 10 i + 1 (vehicle) and + 2 (medium), the emulator's link to it + 3, the
+    emulator's agents' link ``medium_port``."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from chaoslink.protocol import (
+        ChaosArray,
+        GlobalPositionInt,
+        LocalPositionNed,
+        SetPositionTargetLocalNed,
+        split_frames,
+    )
+    from chaoslink.protocol import decode as decode_frame
+    from chaoslink.transport import BUNDLE, bundled
+
+    def decode(mav, data):
+        return [decode_frame(frame, mav) for frame in split_frames(data)[0]]
+
+    def endpoint(sysid, compid=1):
+        return mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+
+    period = 1.0 / rate
+    grace = 0.5 * period
+    slots = max(1, round(rate / 20.0))  # periods between two telemetry messages (20 Hz)
+    us, ms = round(period * 1e6), period * 1e3
+    sel = selectors.DefaultSelector()
+    if role == "rt-plant":
+        socks = [_rt_socket(base_port + 10 * i) for i in range(count)]
+        mavs = [endpoint(i + 1) for i in range(count)]
+        for i, s in enumerate(socks):
+            sel.register(s, selectors.EVENT_READ, i)
+    elif role == "rt-medium":
+        agents_sock = _rt_socket(medium_port)
+        vehicle_socks = [_rt_socket(base_port + 10 * i + 3) for i in range(count)]
+        mav = endpoint(250)
+        sel.register(agents_sock, selectors.EVENT_READ)
+    else:
+        first, _, many = role[len("rt-agent"):].partition("+")
+        ids = range(int(first), int(first) + int(many))
+        vehicles = {i: _rt_socket(base_port + 10 * i + 1) for i in ids}
+        medium = _rt_socket(base_port + 10 * ids[0] + 2)  # the group's one chaos link
+        mavs = {i: endpoint(i + 1, 191) for i in ids}
+        sel.register(medium, selectors.EVENT_READ)
+    print("ready", flush=True)
+    start = float(sys.stdin.readline())
+    cpu = None
+
+    def wait(until: float) -> list:
+        return sel.select(max(0.0, until - time.monotonic()))
+
+    if role == "rt-plant":
+        setpoints = 0
+        for k in range(periods + slots):
+            t_k = start + k * period
+            while time.monotonic() < t_k:  # the setpoints that come meanwhile
+                for key, _ in wait(t_k):
+                    for data, _, _ in _stamped(key.fileobj):
+                        setpoints += len(decode(mavs[key.data], data))
+            if k == 50:
+                cpu = time.process_time()
+            for i in range(count):
+                if k % slots == i % slots:
+                    socks[i].sendto(LocalPositionNed(
+                        round(k * ms), 1.0, 2.0, -10.0, 0.0, 0.0, 0.0).pack(mavs[i]),
+                        (HOST, base_port + 10 * i + 1))
+                    socks[i].sendto(GlobalPositionInt(
+                        round(k * ms), 350842000, -1066504000, 1510000, 10000, 0, 0, 0, 65535
+                    ).pack(mavs[i]), (HOST, base_port + 10 * i + 3))
+        print(json.dumps({"cpu": time.process_time() - cpu, "setpoints": setpoints}))
+    elif role == "rt-medium":
+        samples: dict[int, int] = {}   # period → samples in
+        first_in: dict[int, float] = {}
+        peers: dict[int, tuple] = {}
+        relayed, held, fixes = 0, 0, 0
+        last = time.monotonic()
+        while relayed < periods and time.monotonic() - last < 2.0:
+            due = min(first_in.values()) + grace if first_in else time.monotonic() + 0.5
+            ready = wait(due)
+            for s in vehicle_socks:  # passive, as the swarm's emulator reads positions
+                for data, _, _ in _stamped(s):
+                    fixes += len(decode(mav, data))
+            if ready:
+                last = time.monotonic()
+                for data, peer, at in _stamped(agents_sock):
+                    for m in decode(mav, data):
+                        k = round(m.time_usec / us)
+                        if k <= relayed and relayed:
+                            continue  # too late: relayed without it
+                        peers[m.array_id] = peer
+                        samples[k] = samples.get(k, 0) + 1
+                        first_in.setdefault(k, at)
+            now = time.monotonic()
+            for k in sorted(first_in):
+                if samples[k] < count and now < first_in[k] + grace:
+                    break
+                held += samples[k] < count
+                del first_in[k], samples[k]
+                if cpu is None and k >= 50:
+                    cpu = time.process_time()
+                replies = [("agents", ChaosArray(k * us, b"CL_RX", i, RX_DATA).pack(mav),
+                            peers[i]) for i in range(count) if i in peers]
+                for _, data, peer in bundled(replies, {"agents": BUNDLE}):
+                    agents_sock.sendto(data, peer)
+                relayed = max(relayed, k)
+        print(json.dumps({"cpu": time.process_time() - (cpu or 0.0), "held": held,
+                          "fixes": fixes}))
+    else:
+        sent: dict[tuple[int, int], float] = {}
+        got: set[tuple[int, int]] = set()
+        latency, missed, telemetry = [], 0, 0
+        for k in range(periods):
+            t_k = start + k * period
+            while True:  # until t_k, and past it until every r_k is in or the grace is out
+                due = t_k if k == 0 or all((i, k) in got for i in ids) else t_k + grace
+                if time.monotonic() >= due:
+                    break
+                for data, _, at in (_stamped(medium) if wait(due) else []):
+                    for m in decode(mavs[ids[0]], data):
+                        key = (m.array_id, round(m.time_usec / us))
+                        if key in sent and key not in got:
+                            got.add(key)
+                            latency.append(1e3 * (at - sent.pop(key)))
+                for i, s in vehicles.items():  # passive, as the swarm's agent reads them
+                    for data, _, _ in _stamped(s):
+                        telemetry += len(decode(mavs[i], data))
+            if k == 50:
+                cpu = time.process_time()
+            missed += sum(k > 0 and (i, k) not in got for i in ids)
+            now = time.monotonic()
+            samples = [("medium", ChaosArray((k + 1) * us, b"CL_TX", i, TX_DATA).pack(mavs[i]),
+                        None) for i in ids]
+            for i in ids:
+                sent[(i, k + 1)] = now
+            for _, data, _ in bundled(samples, {"medium": BUNDLE}):
+                medium.sendto(data, (HOST, medium_port))
+            if k % slots == 0:
+                for i in ids:
+                    vehicles[i].sendto(SetPositionTargetLocalNed(
+                        round((k + 1) * ms), i + 1, 1, 1, 0b110000111111, 0, 0, 0, 0, 0, 0,
+                        0.1, 0.2, 0, 0, 0).pack(mavs[i]), (HOST, base_port + 10 * i))
+            got = {key for key in got if key[1] > k}
+        print(json.dumps({"cpu": time.process_time() - cpu, "latency_ms": latency,
+                          "missed": missed, "periods": len(ids) * (periods - 1),
+                          "telemetry": telemetry}))
+
+
 def _bound(port: int) -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind((HOST, port))
@@ -427,11 +674,16 @@ def main() -> int:
                              "agent process; default 1, one process per vehicle)")
     parser.add_argument("--realtime-duration", type=float, default=30.0)
     parser.add_argument("--skip-realtime", action="store_true")
-    parser.add_argument("--role", nargs=5, help=argparse.SUPPRESS)
+    parser.add_argument("--skip-floor", action="store_true",
+                        help="real time without its floor (the bare pattern on the clock)")
+    parser.add_argument("--role", nargs="+", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.role:
         role, *numbers = args.role
-        _role(role, *map(int, numbers))
+        if role.startswith("rt-"):
+            _rt_role(role, *map(int, numbers[:4]), float(numbers[4]))
+        else:
+            _role(role, *map(int, numbers))
         return 0
     work = Path(tempfile.mkdtemp(prefix="bench-swarm-"))
     print(f"lockstep, {args.periods} exchange periods (0.05) per run, median of "
@@ -449,10 +701,12 @@ def main() -> int:
         print(f"{count:>4} {a:>16.1f} {b:>16.1f} {a / b:>7.1%}", flush=True)
         cpu_rows += [(count, "swarm", a, [run["cpu_per_period"] for run in ours]),
                      (count, "limit", b, [run["cpu_per_period"] for run in limit])]
-    print("\nCPU per period from period 50 on (µs, user + system of every thread), medians; "
-          "'cores busy': all of it over the period's wall time (2 cores: at most 2.00)")
-    print(f"{'N':>4} {'':>6} {'plant':>8} {'emulator':>9} {'agents':>8} {'per agent':>10} "
-          f"{'all':>8} {'cores busy':>11}")
+    if cpu_rows:
+        print("\nCPU per period from period 50 on (µs, user + system of every thread), "
+              "medians; 'cores busy': all of it over the period's wall time (2 cores: at "
+              "most 2.00)")
+        print(f"{'N':>4} {'':>6} {'plant':>8} {'emulator':>9} {'agents':>8} "
+              f"{'per agent':>10} {'all':>8} {'cores busy':>11}")
     for count, what, rate, runs in cpu_rows:
         runs = [run for run in runs if run is not None]
         if not runs:
@@ -465,8 +719,10 @@ def main() -> int:
     if not args.skip_realtime:
         print(f"\nreal time (time scale 1, {args.realtime_duration:g} s each): "
               "agent → medium → agent latency over every period of every agent; a missed "
-              "deadline is a period whose r was not in half a period after it was due")
-        print(f"{'N':>4} {'Hz':>5} {'agents/proc':>11} {'p50 ms':>8} {'p90 ms':>8} "
+              "deadline is a period whose r was not in half a period after it was due; "
+              "the floor: the same processes and message pattern on the clock, no dynamics "
+              "(each right before its swarm run)")
+        print(f"{'N':>4} {'Hz':>5} {'agents/proc':>11} {'':>6} {'p50 ms':>8} {'p90 ms':>8} "
               f"{'p99 ms':>8} {'max ms':>8} {'missed':>14} {'overruns':>9} {'held':>6} "
               f"{'skipped':>8}")
         realtime_cpu = []
@@ -474,29 +730,36 @@ def main() -> int:
             count, _, rest = spec.partition("@")
             rate, _, per = rest.partition("x")
             count, rate, per = int(count), int(rate), int(per or 1)
+            rows = []
+            if not args.skip_floor:
+                floor = realtime_floor(count, rate, args.realtime_duration, 26000, per)
+                rows.append(("floor", {**floor, "overruns": "", "skipped_periods": ""},
+                             floor["cpu_per_period"]))
             scenario = ring_scenario(count, work)
             run = swarm_rate(scenario, 0, 24000, work / f"realtime-{spec}", realtime=True,
                              duration=args.realtime_duration, exchange=1.0 / rate,
                              per_process=per)
-            rt = run["summary"]["swarm"]["realtime"]
-            missed = f"{rt['missed_deadlines']}/{rt['periods']}"
-            print(f"{count:>4} {rate:>5} {per:>11} {rt['latency_ms_p50']:>8.2f} "
-                  f"{rt['latency_ms_p90']:>8.2f} {rt['latency_ms_p99']:>8.2f} "
-                  f"{rt['latency_ms_max']:>8.2f} {missed:>14} {rt['overruns']:>9} "
-                  f"{rt['held_periods']:>6} {rt['skipped_periods']:>8}",
-                  flush=True)
-            realtime_cpu.append((count, rate, per, run["cpu_per_period"]))
+            rows.insert(0, ("swarm", run["summary"]["swarm"]["realtime"],
+                            run["cpu_per_period"]))
+            for what, rt, cpu in rows:
+                missed = f"{rt['missed_deadlines']}/{rt['periods']}"
+                print(f"{count:>4} {rate:>5} {per:>11} {what:>6} {rt['latency_ms_p50']:>8.2f} "
+                      f"{rt['latency_ms_p90']:>8.2f} {rt['latency_ms_p99']:>8.2f} "
+                      f"{rt['latency_ms_max']:>8.2f} {missed:>14} {rt['overruns']:>9} "
+                      f"{rt['held_periods']:>6} {rt['skipped_periods']:>8}",
+                      flush=True)
+                realtime_cpu.append((count, rate, per, what, cpu))
         print("\nCPU per period in those runs (µs, as above; 'cores busy': all of it over "
               "the period)")
-        print(f"{'N':>4} {'Hz':>5} {'agents/proc':>11} {'plant':>8} {'emulator':>9} "
+        print(f"{'N':>4} {'Hz':>5} {'agents/proc':>11} {'':>6} {'plant':>8} {'emulator':>9} "
               f"{'per agent':>10} {'all':>8} {'cores busy':>11}")
-        for count, rate, per, cpu in realtime_cpu:
+        for count, rate, per, what, cpu in realtime_cpu:
             if cpu is None:
                 continue
             total = cpu["plant"] + cpu["medium"] + cpu["agents"]
-            print(f"{count:>4} {rate:>5} {per:>11} {cpu['plant']:>8.0f} {cpu['medium']:>9.0f} "
-                  f"{cpu['agents'] / count:>10.0f} {total:>8.0f} {total * rate / 1e6:>11.2f}",
-                  flush=True)
+            print(f"{count:>4} {rate:>5} {per:>11} {what:>6} {cpu['plant']:>8.0f} "
+                  f"{cpu['medium']:>9.0f} {cpu['agents'] / count:>10.0f} {total:>8.0f} "
+                  f"{total * rate / 1e6:>11.2f}", flush=True)
     return 0
 
 
