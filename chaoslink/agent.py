@@ -125,12 +125,12 @@ from .protocol import (
     CHAOS_LIMIT,
     PROBE,
     RX,
+    TX,
     Endpoint,
     SetPositionTargetLocalNed,
     chaos_bye,
     chaos_name,
     chaos_target,
-    chaos_tx,
     finite_values,
     frames_of,
     interval_settled,
@@ -139,6 +139,8 @@ from .protocol import (
     probe_intact,
     rebooted,
     signing_for,
+    time_us,
+    tx_values,
     within_limit,
 )
 from .runs import load_scenario
@@ -254,7 +256,8 @@ class Agent:
             if scenario.safety is not None else None
         # with a key both links are MAVLink 2 signed (link ids 0 and 1 of this system)
         self.vehicle_link = Endpoint(self.sysid, COMPANION, signing=signing_for(key, 0, clock))
-        self.medium_link = Endpoint(self.sysid, COMPANION, signing=signing_for(key, 1, clock))
+        self.medium_link = Endpoint(self.sysid, COMPANION, signing=signing_for(key, 1, clock),
+                                    lean=True)
         self.adapter = adapter
         self.forced_adapter = adapter is not None
         self.state = "waiting"
@@ -288,7 +291,7 @@ class Agent:
         # what a resend repeats: the message, encoded anew (a signed link drops a repeated
         # frame as a replay: its timestamp was already seen)
         self.last_setpoint: mavlink.MAVLink_message | None = None
-        self.last_tx: mavlink.MAVLink_message | None = None
+        self.last_tx: tuple | None = None  # our latest sample (encode_chaos's arguments)
         self.next_retry = 0.0
         self.next_keepalive = 0.0
         self.prestream_until: float | None = None
@@ -744,12 +747,12 @@ class Agent:
             return [self._setpoint(np.zeros((1, 2)), 0),
                     self._command(mavlink.MAV_CMD_DO_SET_MODE, *self.adapter.set_mode())]
         if self.state == "flying" and not self.lockstep and self.started_wall is None:
-            return [("medium", self.medium_link.encode(self.last_tx), None)]  # the first
+            return [("medium", self.medium_link.encode_chaos(*self.last_tx), None)]  # the first
             # sample, until r_0 is back
         if self.state == "flying" and self.lockstep:
             out = []
             if self.last_tx is not None and self.tick not in self.signal:
-                out.append(("medium", self.medium_link.encode(self.last_tx), None))
+                out.append(("medium", self.medium_link.encode_chaos(*self.last_tx), None))
             if self.last_setpoint is not None:
                 out.append(("vehicle", self.vehicle_link.encode(self.last_setpoint), None))
             k = self.motion_tick
@@ -852,8 +855,8 @@ class Agent:
             self.sent_at[tick] = now
             self.sent_at.pop(tick - 64, None)  # never answered: no longer waited for
         h, sigma = ex.transmit_one(self.x, self.m, self.n, self.sc)
-        self.last_tx = chaos_tx(self.i, tick * self.period, h, sigma)
-        return ("medium", self.medium_link.encode(self.last_tx), None)
+        self.last_tx = (TX, self.i, time_us(tick * self.period), tx_values(h, sigma))
+        return ("medium", self.medium_link.encode_chaos(*self.last_tx), None)
 
     # ------------------------------------------------------------------ one period
 
@@ -1026,19 +1029,19 @@ class Agent:
             self.ahead = None
             return
         h, sigma = ex.transmit_one(x, m, n, self.sc)
-        message = chaos_tx(self.i, (k + 1) * self.period, h, sigma)
-        self.ahead = (k, r, (x, m, n), message, self.medium_link.encode(message))
+        sample = (TX, self.i, time_us((k + 1) * self.period), tx_values(h, sigma))
+        self.ahead = (k, r, (x, m, n), sample, self.medium_link.encode_chaos(*sample))
 
     def _sample_ahead(self, k: int, ahead: tuple, now: float):
         """t_k, with period k's chaos half computed ahead: the state steps on and its
         sample goes out first, before anything else of the period is done (the emulator,
         and so every agent, waits on it)."""
-        _, _, (x, m, n), message, data = ahead
+        _, _, (x, m, n), sample, data = ahead
         self.x, self.m, self.n = x, m, n
         self.tick = k + 1
         self.sent_at[self.tick] = now
         self.sent_at.pop(self.tick - 64, None)
-        self.last_tx = message
+        self.last_tx = sample
         return ("medium", data, None)
 
     def _rest(self):

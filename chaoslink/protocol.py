@@ -45,6 +45,7 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -166,8 +167,10 @@ class Endpoint:
     mavlink1: int = 0
     drops: collections.Counter = field(default_factory=collections.Counter)
     signing: Signing | None = None
+    lean: bool = False  # a chaos link: chaos frames read as Chaos tuples (decode_lean)
 
     def __post_init__(self) -> None:
+        self._decode = decode_lean if self.lean else decode
         self._encoder = mavlink.MAVLink(None, srcSystem=self.system_id,
                                         srcComponent=self.component_id)
         self._decoder = mavlink.MAVLink(None, srcSystem=self.system_id,
@@ -193,7 +196,7 @@ class Endpoint:
                     self.drops[reason] += 1
                     continue
             try:
-                message = decode(frame, self._decoder)
+                message = self._decode(frame, self._decoder)
             except mavlink.MAVError as exc:
                 self.drops[_reason(str(exc))] += 1
                 continue
@@ -219,6 +222,22 @@ class Endpoint:
         self.sequence = (self.sequence + 1) % 256
         self.sent += 1
         return bytes(data)
+
+    def encode_chaos(self, name: bytes, agent: int, time_usec: int, values) -> bytes:
+        """``encode(ChaosArray(time_usec, name, agent, values))``, byte for byte, without
+        the message: the chaos messages of every period, a sixth of the cost (the
+        message's construction and ``pack`` cost 8 µs here, this 1.3). ``values``: the
+        first floats of ``data``, the rest zero. A signed link takes the message's
+        path (pymavlink signs)."""
+        if self.signing is not None or _crc16 is None:
+            data = [0.0] * FLOATS
+            data[:len(values)] = values
+            return self.encode(ChaosArray(time_usec, name, agent, data))
+        frame = chaos_frame(self.sequence, self.system_id, self.component_id, name, agent,
+                            time_usec, values)
+        self.sequence = (self.sequence + 1) % 256
+        self.sent += 1
+        return frame
 
 
 _V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, flags ×2, seq, sysid, compid, msgid
@@ -311,6 +330,76 @@ def _layout(msg_id: int) -> _Layout | None:
 _LAYOUTS: dict[int, _Layout] = {}
 
 
+class Chaos(NamedTuple):
+    """A chaos message as a chaos link reads it (:func:`decode_lean`): the fields of
+    DEBUG_FLOAT_ARRAY that the exchange uses, and the sender's ids, as pymavlink's
+    message names them (``name`` as bytes, ``data`` a tuple of the 58 floats)."""
+
+    time_usec: int
+    array_id: int
+    name: bytes
+    data: tuple
+    srcSystem: int
+    srcComponent: int
+    seq: int
+
+    def get_type(self) -> str:
+        return "DEBUG_FLOAT_ARRAY"
+
+    def get_srcSystem(self) -> int:
+        return self.srcSystem
+
+    def get_srcComponent(self) -> int:
+        return self.srcComponent
+
+    def get_seq(self) -> int:
+        return self.seq
+
+
+_CHAOS_MSG = mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY
+_CHAOS_EXTRA = bytes((mavlink.MAVLink_debug_float_array_message.crc_extra,))
+_CHAOS_HEAD = struct.Struct("<QH10s")  # time_usec, array_id, name; data (an extension) last
+_CHAOS_SIZE = _CHAOS_HEAD.size + 4 * FLOATS
+_CHAOS_DATA = struct.Struct(f"<{FLOATS}f")
+_CHAOS_VALUES = [struct.Struct(f"<{n}f") for n in range(FLOATS + 1)]
+
+
+def chaos_frame(seq: int, system_id: int, component_id: int, name: bytes, agent: int,
+                time_usec: int, values) -> bytes:
+    """An unsigned MAVLink 2 chaos frame (DEBUG_FLOAT_ARRAY ``name``, ``agent``'s, at
+    ``time_usec``; ``values`` the first floats of ``data``, the rest zero), as pymavlink
+    frames it (``tests/test_protocol.py`` checks it byte for byte): the payload's
+    trailing zeros dropped, as MAVLink 2 drops them."""
+    payload = (_CHAOS_HEAD.pack(time_usec, agent, name)
+               + _CHAOS_VALUES[len(values)].pack(*values)).rstrip(b"\0")
+    frame = _V2_HEADER.pack(0xFD, len(payload), 0, 0, seq, system_id, component_id,
+                            _CHAOS_MSG & 0xFFFF, _CHAOS_MSG >> 16) + payload
+    return frame + _CRC(_crc16(_CHAOS_EXTRA, _crc16(frame[1:], 0xFFFF)))
+
+
+def decode_lean(frame: bytes, decoder: mavlink.MAVLink) -> Message | Chaos:
+    """:func:`decode`, but a MAVLink 2 chaos frame as a :class:`Chaos` tuple, not as
+    pymavlink's message: what the chaos links read every period, in under half the
+    time (2.4 µs here, :func:`decode` 5.3). The same checks, and the same errors: length
+    and CRC (a signature is :class:`Signing`'s, before)."""
+    if frame[0] != 0xFD or frame[7:10] != _CHAOS_ID or _crc16 is None:
+        return decode(frame, decoder)
+    mlen = frame[1]
+    end = len(frame) - (2 + SIGNATURE_BLOCK if frame[2] & _SIGNED else 2)
+    if mlen != end - 10:
+        return decode(frame, decoder)  # (it raises the length error)
+    crc = frame[end] | frame[end + 1] << 8
+    if crc != _crc16(_CHAOS_EXTRA, _crc16(frame[1:end], 0xFFFF)) and not _IGNORE_CRC:
+        raise mavlink.MAVError(f"invalid MAVLink CRC in msgID {_CHAOS_MSG} 0x{crc:04x}")
+    payload = frame[10:end]
+    if mlen < _CHAOS_SIZE:  # MAVLink 2 drops a payload's trailing zeros
+        payload += bytes(_CHAOS_SIZE - mlen)
+    time_usec, agent, name = _CHAOS_HEAD.unpack_from(payload)
+    return Chaos(time_usec, agent, name.split(b"\0", 1)[0],  # (as pymavlink cuts it)
+                 _CHAOS_DATA.unpack_from(payload, _CHAOS_HEAD.size), frame[5], frame[6],
+                 frame[4])
+
+
 # --------------------------------------------------------------------------- chaos messages
 
 
@@ -381,8 +470,13 @@ LEAN = (ChaosArray, LocalPositionNed, GlobalPositionInt, Attitude, ObstacleDista
 
 def chaos_tx(agent: int, t: float, h: float, sigma: float, sigma_valid: bool = True) -> Message:
     data = [0.0] * FLOATS
-    data[0], data[1], data[2] = float(h), float(sigma), 1.0 if sigma_valid else 0.0
+    data[:3] = tx_values(h, sigma, sigma_valid)
     return ChaosArray(time_us(t), TX, agent, data)
+
+
+def tx_values(h: float, sigma: float, sigma_valid: bool = True) -> tuple[float, ...]:
+    """CL_TX's first floats (the module docstring; :meth:`Endpoint.encode_chaos`)."""
+    return (float(h), float(sigma), 1.0 if sigma_valid else 0.0)
 
 
 def chaos_bye(agent: int, t: float) -> Message:
@@ -394,13 +488,21 @@ def chaos_bye(agent: int, t: float) -> Message:
 def chaos_rx(agent: int, t: float, r: float, sigma: np.ndarray | None = None,
              bearings: np.ndarray | None = None) -> Message:
     data = [0.0] * FLOATS
-    data[0] = float(r)
-    if sigma is not None:
-        count = len(sigma)
-        data[1:1 + count] = [float(v) for v in sigma]
-        if bearings is not None:
-            data[1 + count:1 + 2 * count] = [float(v) for v in bearings]
+    values = rx_values(r, sigma, bearings)
+    data[:len(values)] = values
     return ChaosArray(time_us(t), RX, agent, data)
+
+
+def rx_values(r: float, sigma: np.ndarray | None = None,
+              bearings: np.ndarray | None = None) -> list[float]:
+    """CL_RX's first floats: r, and the relay's σ_j and bearings if any (the module
+    docstring; :meth:`Endpoint.encode_chaos`)."""
+    values = [float(r)]
+    if sigma is not None:
+        values += [float(v) for v in sigma]
+        if bearings is not None:
+            values += [float(v) for v in bearings]
+    return values
 
 
 def probe(agent: int, nonce: int) -> Message:

@@ -51,15 +51,17 @@ from chaoslink.protocol import (
     BYE,
     CHAOS_LIMIT,
     PROBE,
+    RX,
     TX,
     Endpoint,
     chaos_name,
-    chaos_rx,
     finite_values,
     interval_settled,
     probe_echo,
     rebooted,
+    rx_values,
     signing_for,
+    time_us,
 )
 from chaoslink.runs import load_scenario
 from chaoslink.simulate import prepare
@@ -141,7 +143,7 @@ class Medium:
         self.rec_ticks = max(1, self.setup.record_every // self.k_ex)
         self.relaying = self.setup.kind == "formation" or sc.identification is not None
         self.tick = 0
-        self.agents_endpoint = Endpoint(MEDIUM_SYSID, 1,
+        self.agents_endpoint = Endpoint(MEDIUM_SYSID, 1, lean=True,
                                         signing=signing_for(self.key, 0, self.clock))
         self.vehicle_endpoints = [Endpoint(MEDIUM_SYSID, 1,
                                            signing=signing_for(self.key, 1 + i, self.clock))
@@ -175,7 +177,7 @@ class Medium:
         self.finished = False
         self.finished_at: float | None = None
         self.now = 0.0  # the service clock, as last passed in
-        self.replies: dict[int, dict[int, object]] = {}  # agent → tick → CL_RX message
+        self.replies: dict[int, dict[int, tuple]] = {}  # agent → tick → CL_RX reply
         self.samples_in: dict[int, int] = {}   # tick → agents' samples received
         self.fixes_in: dict[int, int] = {}     # tick → vehicles' fixes received
         self.first_arrival: dict[int, float] = {}  # real time: tick → first sample's arrival
@@ -281,8 +283,8 @@ class Medium:
             if tick < self.tick and tick in self.sent_for(agent):
                 # our reply was lost: sent again, encoded anew (a signed link drops a
                 # repeated frame as a replay)
-                return [("agents", self.agents_endpoint.encode(self.sent_for(agent)[tick]),
-                         peer)]
+                return [("agents",
+                         self.agents_endpoint.encode_chaos(*self.sent_for(agent)[tick]), peer)]
             return []
         self.stats[agent].uplink_received += 1
         if not self.lockstep:
@@ -317,7 +319,8 @@ class Medium:
             self.finished, self.finished_at = True, self.now
 
     def sent_for(self, agent: int) -> dict:
-        """The CL_RX messages sent to ``agent`` for recent periods (for resending)."""
+        """The CL_RX replies sent to ``agent`` for recent periods, as ``encode_chaos``'s
+        arguments (for resending)."""
         return self.replies.setdefault(agent, {})
 
     def _from_vehicle(self, index: int, message) -> None:
@@ -485,18 +488,18 @@ class Medium:
                                   "other for the path loss d^-tau? diverging oscillators?)",
                                   t=t, agent=i)
         relay = ex.medium_relay(p, sigma) if self.relaying else None
-        out = []
+        out, t_us = [], time_us(t)
         for i in range(self.count):
             value = r[i]
             if faulty and self._draw(tick, i, -1) < self.faults.loss:
                 self.stats[i].downlink_lost += 1
                 value = self.held_r[i]
             self.held_r[i] = value
-            message = chaos_rx(i, t, value, None if relay is None else relay.sigma,
-                               None if relay is None else relay.bearings[i])
-            data = self.agents_endpoint.encode(message)
+            reply = (RX, i, t_us, rx_values(value, None if relay is None else relay.sigma,
+                                            None if relay is None else relay.bearings[i]))
+            data = self.agents_endpoint.encode_chaos(*reply)
             sent = self.sent_for(i)
-            sent[tick] = message
+            sent[tick] = reply
             sent.pop(tick - WINDOW, None)
             self.stats[i].downlink_sent += 1
             out.append(("agents", data, self.agent_peer.get(i)))

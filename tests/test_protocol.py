@@ -214,6 +214,80 @@ def test_the_endpoint_decodes_every_message_of_common_xml_once_with_values():
     assert endpoint.received == len(mavlink.mavlink_map) and not endpoint.drops
 
 
+_CHAOS_FIELDS = ("time_usec", "array_id", "data")
+
+
+@settings(max_examples=1500, deadline=None)
+@given(payload=st.binary(min_size=0, max_size=260), seq=st.integers(0, 255),
+       sysid=st.integers(0, 255), compid=st.integers(0, 255), signed=st.booleans(),
+       crc_delta=st.sampled_from([0, 0, 0, 1, 0x100]))
+def test_a_chaos_link_reads_a_chaos_frame_as_pymavlink_decodes_it(payload, seq, sysid, compid,
+                                                                  signed, crc_delta):
+    """protocol.decode_lean against pymavlink's MAVLink.decode for DEBUG_FLOAT_ARRAY: any
+    payload (cut short, whole, longer), signed or not, a CRC right or wrong. The same
+    fields and ids (the the name as bytes (pymavlink: ASCII text), the floats as a tuple), or the same error."""
+    msg_id = mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY
+    frame = _frame(msg_id, payload, seq, sysid, compid, signed, crc_delta)
+    try:
+        expected = mavlink.MAVLink(None, 250, 1).decode(bytearray(frame))
+    except mavlink.MAVError as exc:
+        with pytest.raises(mavlink.MAVError) as raised:
+            pr.decode_lean(frame, mavlink.MAVLink(None, 250, 1))
+        assert pr._reason(str(raised.value)) == pr._reason(str(exc))
+        return
+    got = pr.decode_lean(frame, mavlink.MAVLink(None, 250, 1))
+    assert type(got) is pr.Chaos
+    assert repr([getattr(got, f) for f in _CHAOS_FIELDS]) == \
+        repr([getattr(expected, f) if f != "data" else tuple(expected.data)
+              for f in _CHAOS_FIELDS])  # (by repr: NaN equal to NaN)
+    assert got.name.decode("ascii", "replace") == expected.name  # (pymavlink's: text)
+    ours = (pr.TX, pr.RX, pr.PROBE, pr.BYE)
+    assert (pr.chaos_name(got) in ours) == (pr.chaos_name(expected) in ours)
+    assert pr.chaos_name(got) == pr.chaos_name(expected) or pr.chaos_name(got) not in ours
+    assert (got.get_type(), got.get_srcSystem(), got.get_srcComponent(), got.get_seq()) == \
+        (expected.get_type(), expected.get_srcSystem(), expected.get_srcComponent(),
+         expected.get_seq())
+
+
+def test_a_chaos_link_reads_other_frames_as_every_link_does():
+    """A lean endpoint: a chaos frame is a Chaos tuple, any other message pymavlink's."""
+    lean, plain = pr.Endpoint(250, lean=True), pr.Endpoint(250)
+    sender = pr.Endpoint(3, 191)
+    datagrams = [sender.encode(_heartbeat()), sender.encode(pr.chaos_tx(2, 1.25, 3.5, 0.7))]
+    got = [m for d in datagrams for m in lean.receive(d)]
+    assert type(got[0]) is mavlink.MAVLink_heartbeat_message and type(got[1]) is pr.Chaos
+    assert [type(m) for d in datagrams for m in plain.receive(d)] == \
+        [mavlink.MAVLink_heartbeat_message, mavlink.MAVLink_debug_float_array_message]
+    assert lean.received == 2 and not lean.drops
+    corrupt = bytearray(datagrams[1])
+    corrupt[12] ^= 0xFF
+    assert lean.receive(bytes(corrupt)) == [] and lean.drops == {"bad_crc": 1}
+
+
+@settings(max_examples=500, deadline=None)
+@given(name=st.sampled_from([pr.TX, pr.RX, pr.PROBE, pr.BYE]), agent=st.integers(0, 2**16 - 1),
+       time_usec=st.integers(0, 2**64 - 1), values=st.lists(_floats, max_size=pr.FLOATS),
+       seq=st.integers(0, 255), sysid=st.integers(1, 255), compid=st.integers(0, 255),
+       signed=st.booleans())
+def test_a_chaos_frame_is_encoded_byte_for_byte_as_its_message_is(name, agent, time_usec,
+                                                                  values, seq, sysid, compid,
+                                                                  signed):
+    """Endpoint.encode_chaos against Endpoint.encode of the ChaosArray message: the same
+    bytes, signed or not, and the same sequence after."""
+    key = bytes(range(32)) if signed else None
+
+    def endpoint():
+        e = pr.Endpoint(sysid, compid, signing=pr.signing_for(key, 3, lambda: 1.8e9))
+        e.sequence = seq
+        return e
+
+    lean, plain = endpoint(), endpoint()
+    data = values + [0.0] * (pr.FLOATS - len(values))
+    assert lean.encode_chaos(name, agent, time_usec, values) == \
+        plain.encode(pr.ChaosArray(time_usec, name, agent, data))
+    assert (lean.sequence, lean.sent) == (plain.sequence, plain.sent) == ((seq + 1) % 256, 1)
+
+
 @pytest.mark.parametrize("before, now, expected", [
     (60_000, 100, True),            # back to its boot: rebooted
     (60_000, 59_900, False),        # a datagram overtaken by a newer one

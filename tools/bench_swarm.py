@@ -10,8 +10,9 @@
 2. The limit on this machine: the same processes and the same message pattern per
    period — LOCAL_POSITION_NED plant → agent, GLOBAL_POSITION_INT plant → emulator,
    DEBUG_FLOAT_ARRAY agent → emulator → agent, SET_POSITION_TARGET_LOCAL_NED agent →
-   plant, each encoded and decoded as the swarm does (pymavlink's messages and bytes,
-   by protocol.decode and protocol.Lean) — with blocking sockets and no
+   plant, each encoded and decoded as the swarm does (the chaos frames by
+   protocol.chaos_frame and protocol.decode_lean, the others pymavlink's messages by
+   protocol.decode and protocol.Lean) — with blocking sockets and no
    dynamics, no estimator, no recording, no logs. Its agents keep the swarm's
    dependencies: the setpoint of period k waits for the position of t_k, the sample for
    t_(k+1) for r_k, and the setpoint runs at most one period ahead (the swarm's lockstep
@@ -199,7 +200,16 @@ def limit_rate(count: int, periods: int, base_port: int, per_process: int = 1) -
 
 
 # the swarm's layouts: CL_TX carries H, σ and a flag; CL_RX r (no relay in a ring)
-TX_DATA, RX_DATA = [0.5, 32.0, 1.0] + [0.0] * 55, [0.25] + [0.0] * 57
+TX_VALUES, RX_VALUES = (0.5, 32.0, 1.0), (0.25,)
+
+
+def _chaos(mav, name: bytes, agent: int, time_usec: int, values) -> bytes:
+    """A chaos frame from ``mav``'s ids, as the swarm's endpoints encode it
+    (protocol.Endpoint.encode_chaos)."""
+    from chaoslink.protocol import chaos_frame
+
+    return chaos_frame(mav.seq, mav.srcSystem, mav.srcComponent, name, agent, time_usec,
+                       values)
 
 
 def _role(role: str, count: int, periods: int, base_port: int, medium_port: int) -> None:
@@ -208,17 +218,16 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
     def endpoint(sysid):
         return mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
 
-    # the swarm's codec: pymavlink's messages and bytes, by the swarm's decode and pack
-    # paths (protocol.decode, protocol.Lean); whole frames, bundled on the chaos link as
+    # the swarm's codec: the chaos frames by protocol.chaos_frame and decode_lean, the
+    # others pymavlink's messages by protocol.decode and Lean; whole frames, bundled as
     # the swarm bundles them (chaoslink.transport.bundled: a process of several agents)
     from chaoslink.protocol import (
-        ChaosArray,
         GlobalPositionInt,
         LocalPositionNed,
         SetPositionTargetLocalNed,
         split_frames,
     )
-    from chaoslink.protocol import decode as decode_frame
+    from chaoslink.protocol import decode_lean as decode_frame
     from chaoslink.transport import BUNDLE, bundled
 
     def decode(mav, data):
@@ -284,7 +293,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                             tx[(m.array_id, round(m.time_usec / 50_000))] = m.data[0]
                         else:
                             fixes[(key.data, round(m.time_boot_ms / 50))] = m.lat
-            replies = [("agents", ChaosArray(k * 50_000, b"CL_RX", i, RX_DATA).pack(mav),
+            replies = [("agents", _chaos(mav, b"CL_RX", i, k * 50_000, RX_VALUES),
                         addr[i]) for i in range(count)]
             for _, data, peer in bundled(replies, {"agents": BUNDLE}):
                 agents_sock.sendto(data, peer)
@@ -300,7 +309,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
         vehicle_addr, medium_addr = (HOST, base_port + 10 * i), (HOST, medium_port)
         vehicle.sendto(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3).pack(mav),
                        vehicle_addr)
-        medium.sendto(ChaosArray(0, b"CL_TX", i, TX_DATA).pack(mav), medium_addr)
+        medium.sendto(_chaos(mav, b"CL_TX", i, 0, TX_VALUES), medium_addr)
         sel = selectors.DefaultSelector()
         sel.register(vehicle, selectors.EVENT_READ)
         sel.register(medium, selectors.EVENT_READ)
@@ -323,8 +332,8 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                     0, 0, 0).pack(mav), vehicle_addr)
                 motion += 1
             while chaos < periods and chaos in signal:
-                medium.sendto(ChaosArray(
-                    (chaos + 1) * 50_000, b"CL_TX", i, TX_DATA).pack(mav), medium_addr)
+                medium.sendto(_chaos(mav, b"CL_TX", i, (chaos + 1) * 50_000, TX_VALUES),
+                              medium_addr)
                 chaos += 1
         print("cpu", time.process_time() - cpu, flush=True)
     else:  # agentI+K: agents I .. I+K-1, each its own identity and vehicle socket, one
@@ -335,7 +344,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
         first, _, many = role[5:].partition("+")
         medium = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         medium.bind((HOST, 0))
-        agents = {i: _LimitAgent(i, base_port, medium_port, endpoint(i + 1), TX_DATA, medium)
+        agents = {i: _LimitAgent(i, base_port, medium_port, endpoint(i + 1), TX_VALUES, medium)
                   for i in range(int(first), int(first) + int(many))}
         sel = selectors.DefaultSelector()
         sel.register(medium, selectors.EVENT_READ, None)
@@ -374,14 +383,14 @@ class _LimitAgent:
     """One agent of the limit: as the swarm's agent, the setpoint of period k needs the
     position of t_k, the sample for t_(k+1) needs r_k, and the motion leads by one."""
 
-    def __init__(self, i: int, base_port: int, medium_port: int, mav, tx_data: list,
+    def __init__(self, i: int, base_port: int, medium_port: int, mav, tx_values: tuple,
                  medium: socket.socket) -> None:
         from pymavlink.dialects.v20 import common as mavlink
 
-        from chaoslink.protocol import ChaosArray, SetPositionTargetLocalNed
+        from chaoslink.protocol import SetPositionTargetLocalNed
 
-        self.i, self.mav, self.tx_data = i, mav, tx_data
-        self.ChaosArray, self.SetPositionTargetLocalNed = ChaosArray, SetPositionTargetLocalNed
+        self.i, self.mav, self.tx_values = i, mav, tx_values
+        self.SetPositionTargetLocalNed = SetPositionTargetLocalNed
         mav.srcComponent = 191
         self.vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.medium = medium  # the group's one socket to the medium
@@ -389,7 +398,7 @@ class _LimitAgent:
         self.vehicle_addr, self.medium_addr = (HOST, base_port + 10 * i), (HOST, medium_port)
         self.vehicle.sendto(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3).pack(mav),
                             self.vehicle_addr)
-        self.medium.sendto(ChaosArray(0, b"CL_TX", i, tx_data).pack(mav), self.medium_addr)
+        self.medium.sendto(_chaos(mav, b"CL_TX", i, 0, tx_values), self.medium_addr)
         self.telemetry: set[int] = set()
         self.signal: set[int] = set()
         self.motion = self.chaos = 0
@@ -411,8 +420,8 @@ class _LimitAgent:
                 0.2, 0, 0, 0).pack(mav), self.vehicle_addr)
             self.motion += 1
         while self.chaos < periods and self.chaos in self.signal:
-            samples.append(self.ChaosArray(
-                (self.chaos + 1) * 50_000, b"CL_TX", i, self.tx_data).pack(mav))
+            samples.append(_chaos(mav, b"CL_TX", i, (self.chaos + 1) * 50_000,
+                                  self.tx_values))
             self.chaos += 1
         return samples
 
@@ -514,13 +523,12 @@ def _rt_role(role: str, count: int, periods: int, base_port: int, medium_port: i
     from pymavlink.dialects.v20 import common as mavlink
 
     from chaoslink.protocol import (
-        ChaosArray,
         GlobalPositionInt,
         LocalPositionNed,
         SetPositionTargetLocalNed,
         split_frames,
     )
-    from chaoslink.protocol import decode as decode_frame
+    from chaoslink.protocol import decode_lean as decode_frame
     from chaoslink.transport import BUNDLE, bundled
 
     def decode(mav, data):
@@ -607,8 +615,8 @@ def _rt_role(role: str, count: int, periods: int, base_port: int, medium_port: i
                 del first_in[k], samples[k]
                 if cpu is None and k >= 50:
                     cpu = time.process_time()
-                replies = [("agents", ChaosArray(k * us, b"CL_RX", i, RX_DATA).pack(mav),
-                            peers[i]) for i in range(count) if i in peers]
+                replies = [("agents", _chaos(mav, b"CL_RX", i, k * us, RX_VALUES), peers[i])
+                           for i in range(count) if i in peers]
                 for _, data, peer in bundled(replies, {"agents": BUNDLE}):
                     agents_sock.sendto(data, peer)
                 relayed = max(relayed, k)
@@ -637,8 +645,8 @@ def _rt_role(role: str, count: int, periods: int, base_port: int, medium_port: i
                 cpu = time.process_time()
             missed += sum(k > 0 and (i, k) not in got for i in ids)
             now = time.monotonic()
-            samples = [("medium", ChaosArray((k + 1) * us, b"CL_TX", i, TX_DATA).pack(mavs[i]),
-                        None) for i in ids]
+            samples = [("medium", _chaos(mavs[i], b"CL_TX", i, (k + 1) * us, TX_VALUES), None)
+                       for i in ids]
             for i in ids:
                 sent[(i, k + 1)] = now
             for _, data, _ in bundled(samples, {"medium": BUNDLE}):

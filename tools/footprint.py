@@ -86,19 +86,19 @@ class _Limit:
         import bench_swarm
         from pymavlink.dialects.v20 import common as mavlink
 
-        from chaoslink.protocol import decode
+        from chaoslink.protocol import decode_lean
 
         mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         # (its first two sends, at construction, go to the limit's ports, where nothing
         # listens when no benchmark runs)
         medium = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.agent = bench_swarm._LimitAgent(0, 26000, 26010, mav, bench_swarm.TX_DATA,
+        self.agent = bench_swarm._LimitAgent(0, 26000, 26010, mav, bench_swarm.TX_VALUES,
                                              medium)
         self.agent.vehicle.close()
         medium.close()
         self.agent.vehicle = self.agent.medium = _Discard()
         self.mav, self.periods = mav, periods
-        self.decode = decode  # the swarm's, as bench_swarm's limit decodes
+        self.decode = decode_lean  # the swarm's, as bench_swarm's limit decodes
 
     def on_datagram(self, link, data, peer, now):
         self.agent.on_message(self.decode(data, self.mav))

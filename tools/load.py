@@ -15,9 +15,10 @@ tried in order; it stops after the first that does not.
 
 ``--limit N ...`` measures instead what the message pattern alone allows here:
 bench_swarm's limit (the swarm's message pattern per period, packed and decoded as the
-swarm does, pymavlink's messages by protocol.decode and protocol.Lean, over UDP, with no
-dynamics, estimator, recording or logs, as fast as the lockstep dependencies allow) with one process per vehicle and with the agents in two
-processes (``--per-process``), beside the swarm itself in lockstep with its agents in
+swarm does — the chaos frames by protocol.chaos_frame and decode_lean, the others
+pymavlink's messages by protocol.decode and protocol.Lean — over UDP, with no
+dynamics, estimator, recording or logs, as fast as the lockstep dependencies allow)
+with one process per vehicle and with the agents in two processes (``--per-process``), beside the swarm itself in lockstep with its agents in
 the same two processes; medians of ``--repeats`` interleaved runs of ``--periods``
 periods per N, beside the periods per second real time at ``--rate`` needs (a swarm
 that cannot keep that pace even in lockstep, with no deadline to meet, cannot run in
@@ -110,28 +111,34 @@ def stall_note(count: int, stalls: dict) -> str:
 
 def codec_costs(repeat: int = 20000) -> list[tuple[str, float, float]]:
     """(message, µs to pack, µs to decode) for the five messages of a vehicle's period,
-    through chaoslink's endpoint (pymavlink's codec), one at a time."""
+    through chaoslink's endpoints as the swarm encodes and decodes them (the chaos
+    frames by Endpoint.encode_chaos and a chaos link's decode_lean, the others by
+    pymavlink's messages), one at a time."""
     from pymavlink.dialects.v20 import common as mavlink
 
     from chaoslink import protocol
 
-    messages = {
-        "LOCAL_POSITION_NED": mavlink.MAVLink_local_position_ned_message(
-            100, 1.0, 2.0, 3.0, 0.1, 0.2, 0.3),
-        "GLOBAL_POSITION_INT": mavlink.MAVLink_global_position_int_message(
-            100, 350000000, -1060000000, 1000, 10, 1, 2, 3, 0),
-        "chaos sample (DEBUG_FLOAT_ARRAY)": protocol.chaos_tx(2, 1.0, 0.5, 0.3),
-        "its r (DEBUG_FLOAT_ARRAY)": protocol.chaos_rx(2, 1.0, 0.5),
-        "SET_POSITION_TARGET_LOCAL_NED": mavlink.MAVLink_set_position_target_local_ned_message(
-            100, 1, 1, 1, 0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.1, 0.2, 0.3, 0.0, 0.0),
+    sender, receiver = protocol.Endpoint(3), protocol.Endpoint(5, lean=True)
+    packs = {
+        "LOCAL_POSITION_NED": lambda m=mavlink.MAVLink_local_position_ned_message(
+            100, 1.0, 2.0, 3.0, 0.1, 0.2, 0.3): sender.encode(m),
+        "GLOBAL_POSITION_INT": lambda m=mavlink.MAVLink_global_position_int_message(
+            100, 350000000, -1060000000, 1000, 10, 1, 2, 3, 0): sender.encode(m),
+        "chaos sample (DEBUG_FLOAT_ARRAY)": lambda: sender.encode_chaos(
+            protocol.TX, 2, 1_000_000, protocol.tx_values(0.5, 0.3)),
+        "its r (DEBUG_FLOAT_ARRAY)": lambda: sender.encode_chaos(
+            protocol.RX, 2, 1_000_000, protocol.rx_values(0.5)),
+        "SET_POSITION_TARGET_LOCAL_NED":
+            lambda m=mavlink.MAVLink_set_position_target_local_ned_message(
+                100, 1, 1, 1, 0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.1, 0.2, 0.3, 0.0, 0.0):
+            sender.encode(m),
     }
-    sender, receiver = protocol.Endpoint(3), protocol.Endpoint(5)
     out = []
-    for name, message in messages.items():
-        data = sender.encode(message)
-        pack = timeit.timeit(lambda m=message: sender.encode(m), number=repeat) / repeat
+    for name, pack in packs.items():
+        data = pack()
+        packing = timeit.timeit(pack, number=repeat) / repeat
         decode = timeit.timeit(lambda d=data: receiver.receive(d), number=repeat) / repeat
-        out.append((name, pack * 1e6, decode * 1e6))
+        out.append((name, packing * 1e6, decode * 1e6))
     return out
 
 
@@ -148,7 +155,8 @@ def datagram_costs(frames: int = 25, repeat: int = 2000) -> tuple[float, float]:
     receiver = UdpTransport(parse("udpin:127.0.0.1:0"))
     sender = UdpTransport(parse(f"udpout:127.0.0.1:{receiver.port}"), bundle=BUNDLE)
     endpoints = [protocol.Endpoint(i + 1, 191) for i in range(frames)]
-    outgoing = [("chaos", endpoints[i].encode(protocol.chaos_tx(i, 1.0, 0.5, 0.3)), None)
+    outgoing = [("chaos", endpoints[i].encode_chaos(protocol.TX, i, 1_000_000,
+                                                    protocol.tx_values(0.5, 0.3)), None)
                 for i in range(frames)]
 
     def once(limits):
