@@ -50,7 +50,7 @@ from typing import NamedTuple
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from .errors import ChaoslinkError
+from .errors import ChaoslinkError, ScenarioError
 
 TX, RX, PROBE, BYE = b"CL_TX", b"CL_RX", b"CL_PROBE", b"CL_BYE"
 FLOATS = 58  # DEBUG_FLOAT_ARRAY data length
@@ -483,6 +483,21 @@ def chaos_bye(agent: int, t: float) -> Message:
     """An agent's last word on the chaos link: it has r for its last period and is gone
     (the emulator need not wait for repeats of what it sent last)."""
     return ChaosArray(time_us(t), BYE, agent, [0.0] * FLOATS)
+
+
+RELAY_AGENTS = (FLOATS - 1) // 2  # CL_RX carries r, then σ_j and φ_ij of each agent
+
+
+def check_relay(count: int) -> None:
+    """A relay (σ_j and bearings, besides r) for ``count`` agents fits one CL_RX, or a
+    ScenarioError says why not (the swarm's; in-process runs have no wire)."""
+    if count > RELAY_AGENTS:
+        raise ScenarioError(
+            f"{count} agents: the swarm relays r, every σ_j and every bearing in one CL_RX "
+            f"(DEBUG_FLOAT_ARRAY, {FLOATS} floats), room for {RELAY_AGENTS} agents",
+            key="identification",
+            fix=f"at most {RELAY_AGENTS} agents in the swarm, or no [identification]; "
+                "chaoslink simulate has no such limit")
 
 
 def chaos_rx(agent: int, t: float, r: float, sigma: np.ndarray | None = None,

@@ -55,6 +55,7 @@ from chaoslink.protocol import (
     TX,
     Endpoint,
     chaos_name,
+    check_relay,
     finite_values,
     interval_settled,
     probe_echo,
@@ -142,6 +143,8 @@ class Medium:
         self.ticks_total = self.setup.n_steps // self.k_ex
         self.rec_ticks = max(1, self.setup.record_every // self.k_ex)
         self.relaying = self.setup.kind == "formation" or sc.identification is not None
+        if self.relaying:
+            check_relay(self.count)
         self.tick = 0
         self.agents_endpoint = Endpoint(MEDIUM_SYSID, 1, lean=True,
                                         signing=signing_for(self.key, 0, self.clock))

@@ -243,6 +243,10 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
                          "lockstep period waits for every agent; fix: --realtime)")
 
     scenario = load_scenario(scenario_arg, overrides)
+    if scenario.identification is not None:  # (the formation law: three agents)
+        from chaoslink.protocol import check_relay
+
+        check_relay(scenario.n_agents)  # before any process starts
     the_plan = plan(scenario.n_agents, base_port=options.base_port,
                     medium_port=options.medium_port,
                     links=scenario.swarm.vehicles if scenario.swarm is not None else None)

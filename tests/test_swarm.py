@@ -580,3 +580,36 @@ def test_missed_deadlines_are_grouped_into_spells_of_which_the_summary_keeps_the
     kept, count = sw.missed_spells(agents, 0.02)
     assert count == 3 and [s["missed"] for s in kept] == [5, 1] and kept[0]["t"] == 2.0
     assert sw.missed_spells([{}, {}], 0.02) == ([], 0)
+
+
+def test_a_relay_too_large_for_one_chaos_message_is_refused_before_anything_starts(tmp_path):
+    """Identification relays every σ_j and bearing with r in one CL_RX (58 floats): 28
+    agents fit, 29 do not. The launcher says so before it starts a process or makes the
+    run directory, and the emulator itself refuses such a scenario."""
+    from chaoslink.errors import ScenarioError
+    from chaoslink.protocol import RELAY_AGENTS, RX, Endpoint, rx_values
+    from sitl.medium import Medium
+
+    assert RELAY_AGENTS == 28
+    values = rx_values(0.5, np.ones(28), np.ones(28))
+    assert len(Endpoint(250).encode_chaos(RX, 0, 0, values)) > 0  # (57 floats: they fit)
+    lines = [f"[{50 + 2 * (i % 6)}, {50 + 2 * (i // 6)}]" for i in range(29)]
+    path = tmp_path / "ring-29.toml"
+    path.write_text(f"""version = 1
+name = "ring-29"
+duration = 1.0
+dt = 0.01
+workspace = [0, 0, 100, 100]
+[identification]
+[agents]
+positions = [{", ".join(lines)}]
+""")
+    out = tmp_path / "run"
+    with pytest.raises(ScenarioError, match="room for 28 agents"):
+        sw.run(str(path), {}, out, sw.Options())
+    assert not out.exists()
+    with pytest.raises(ScenarioError, match="room for 28 agents"):
+        Medium(load_scenario(str(path), {"coupling": "sampled", "exchange_period": 0.05}))
+    path.write_text(path.read_text().replace("[identification]\n", ""))
+    Medium(load_scenario(str(path), {"coupling": "sampled", "exchange_period": 0.05}))
+    # (without identification nothing is relayed: 29 agents are fine)

@@ -119,19 +119,19 @@ def codec_costs(repeat: int = 20000) -> list[tuple[str, float, float]]:
     from chaoslink import protocol
 
     sender, receiver = protocol.Endpoint(3), protocol.Endpoint(5, lean=True)
+    local = mavlink.MAVLink_local_position_ned_message(100, 1.0, 2.0, 3.0, 0.1, 0.2, 0.3)
+    position = mavlink.MAVLink_global_position_int_message(
+        100, 350000000, -1060000000, 1000, 10, 1, 2, 3, 0)
+    setpoint = mavlink.MAVLink_set_position_target_local_ned_message(
+        100, 1, 1, 1, 0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.1, 0.2, 0.3, 0.0, 0.0)
     packs = {
-        "LOCAL_POSITION_NED": lambda m=mavlink.MAVLink_local_position_ned_message(
-            100, 1.0, 2.0, 3.0, 0.1, 0.2, 0.3): sender.encode(m),
-        "GLOBAL_POSITION_INT": lambda m=mavlink.MAVLink_global_position_int_message(
-            100, 350000000, -1060000000, 1000, 10, 1, 2, 3, 0): sender.encode(m),
+        "LOCAL_POSITION_NED": lambda: sender.encode(local),
+        "GLOBAL_POSITION_INT": lambda: sender.encode(position),
         "chaos sample (DEBUG_FLOAT_ARRAY)": lambda: sender.encode_chaos(
             protocol.TX, 2, 1_000_000, protocol.tx_values(0.5, 0.3)),
         "its r (DEBUG_FLOAT_ARRAY)": lambda: sender.encode_chaos(
             protocol.RX, 2, 1_000_000, protocol.rx_values(0.5)),
-        "SET_POSITION_TARGET_LOCAL_NED":
-            lambda m=mavlink.MAVLink_set_position_target_local_ned_message(
-                100, 1, 1, 1, 0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.1, 0.2, 0.3, 0.0, 0.0):
-            sender.encode(m),
+        "SET_POSITION_TARGET_LOCAL_NED": lambda: sender.encode(setpoint),
     }
     out = []
     for name, pack in packs.items():
