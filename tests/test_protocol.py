@@ -169,6 +169,19 @@ def _frame(msg_id: int, payload: bytes, seq: int, sysid: int, compid: int,
     return header + payload + crc.to_bytes(2, "little") + (bytes(range(13)) if signed else b"")
 
 
+def _decoded_as_pymavlink(frame: bytes, decode):
+    """(``decode``'s message, pymavlink's MAVLink.decode's) of one frame; None where
+    pymavlink raises, once ``decode`` has raised too, for the same counted reason."""
+    try:
+        expected = mavlink.MAVLink(None, srcSystem=250, srcComponent=1).decode(bytearray(frame))
+    except mavlink.MAVError as exc:
+        with pytest.raises(mavlink.MAVError) as raised:
+            decode(frame, mavlink.MAVLink(None, 250, 1))
+        assert pr._reason(str(raised.value)) == pr._reason(str(exc))
+        return None
+    return decode(frame, mavlink.MAVLink(None, 250, 1)), expected
+
+
 def _attributes(message):
     """Everything a decoded message holds, NaN equal to NaN (by repr)."""
     state = dict(vars(message))
@@ -189,15 +202,10 @@ def test_the_endpoint_decodes_every_message_as_pymavlink_does(msg_id, data, seq,
     size = mavlink.mavlink_map[msg_id].unpacker.size
     payload = data.draw(st.binary(min_size=0, max_size=min(255, size + 8)))
     frame = _frame(msg_id, payload, seq, sysid, compid, signed, crc_delta)
-    reference = mavlink.MAVLink(None, srcSystem=250, srcComponent=1)
-    try:
-        expected = reference.decode(bytearray(frame))
-    except mavlink.MAVError as exc:
-        with pytest.raises(mavlink.MAVError) as raised:
-            pr.decode(frame, mavlink.MAVLink(None, 250, 1))
-        assert pr._reason(str(raised.value)) == pr._reason(str(exc))
+    both = _decoded_as_pymavlink(frame, pr.decode)
+    if both is None:
         return
-    got = pr.decode(frame, mavlink.MAVLink(None, 250, 1))
+    got, expected = both
     assert type(got) is type(expected) and _attributes(got) == _attributes(expected)
 
 
@@ -225,17 +233,14 @@ def test_a_chaos_link_reads_a_chaos_frame_as_pymavlink_decodes_it(payload, seq, 
                                                                   signed, crc_delta):
     """protocol.decode_lean against pymavlink's MAVLink.decode for DEBUG_FLOAT_ARRAY: any
     payload (cut short, whole, longer), signed or not, a CRC right or wrong. The same
-    fields and ids (the the name as bytes (pymavlink: ASCII text), the floats as a tuple), or the same error."""
+    fields and ids (the name as bytes, pymavlink's as ASCII text; the floats as a
+    tuple), or the same error."""
     msg_id = mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY
     frame = _frame(msg_id, payload, seq, sysid, compid, signed, crc_delta)
-    try:
-        expected = mavlink.MAVLink(None, 250, 1).decode(bytearray(frame))
-    except mavlink.MAVError as exc:
-        with pytest.raises(mavlink.MAVError) as raised:
-            pr.decode_lean(frame, mavlink.MAVLink(None, 250, 1))
-        assert pr._reason(str(raised.value)) == pr._reason(str(exc))
+    both = _decoded_as_pymavlink(frame, pr.decode_lean)
+    if both is None:
         return
-    got = pr.decode_lean(frame, mavlink.MAVLink(None, 250, 1))
+    got, expected = both
     assert type(got) is pr.Chaos
     assert repr([getattr(got, f) for f in _CHAOS_FIELDS]) == \
         repr([getattr(expected, f) if f != "data" else tuple(expected.data)

@@ -52,6 +52,17 @@ import time
 from pathlib import Path
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from chaoslink.protocol import (
+    GlobalPositionInt,
+    LocalPositionNed,
+    SetPositionTargetLocalNed,
+    chaos_frame,
+    decode_lean,
+    split_frames,
+)
+from chaoslink.transport import BUNDLE, bundled
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT / "tests")]
@@ -206,36 +217,27 @@ TX_VALUES, RX_VALUES = (0.5, 32.0, 1.0), (0.25,)
 def _chaos(mav, name: bytes, agent: int, time_usec: int, values) -> bytes:
     """A chaos frame from ``mav``'s ids, as the swarm's endpoints encode it
     (protocol.Endpoint.encode_chaos)."""
-    from chaoslink.protocol import chaos_frame
-
     return chaos_frame(mav.seq, mav.srcSystem, mav.srcComponent, name, agent, time_usec,
                        values)
 
 
+def _endpoint(sysid: int, compid: int = 1) -> mavlink.MAVLink:
+    """pymavlink's codec state for one sender's ids (the roles pack with it)."""
+    return mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+
+
+def _decode(mav: mavlink.MAVLink, data: bytes) -> list:
+    """The whole frames of a datagram, decoded as the swarm decodes them: the chaos
+    frames by protocol.decode_lean, the others pymavlink's messages by protocol.decode;
+    what is sent goes framed by protocol.chaos_frame and Lean, and bundled as the swarm
+    bundles it (chaoslink.transport.bundled: a process of several agents)."""
+    return [decode_lean(frame, mav) for frame in split_frames(data)[0]]
+
+
 def _role(role: str, count: int, periods: int, base_port: int, medium_port: int) -> None:
-    from pymavlink.dialects.v20 import common as mavlink
-
-    def endpoint(sysid):
-        return mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
-
-    # the swarm's codec: the chaos frames by protocol.chaos_frame and decode_lean, the
-    # others pymavlink's messages by protocol.decode and Lean; whole frames, bundled as
-    # the swarm bundles them (chaoslink.transport.bundled: a process of several agents)
-    from chaoslink.protocol import (
-        GlobalPositionInt,
-        LocalPositionNed,
-        SetPositionTargetLocalNed,
-        split_frames,
-    )
-    from chaoslink.protocol import decode_lean as decode_frame
-    from chaoslink.transport import BUNDLE, bundled
-
-    def decode(mav, data):
-        return [decode_frame(frame, mav) for frame in split_frames(data)[0]]
-
     if role == "plant":
         socks = [_bound(base_port + 10 * i) for i in range(count)]
-        mavs = [endpoint(i + 1) for i in range(count)]
+        mavs = [_endpoint(i + 1) for i in range(count)]
         agents, mediums = [None] * count, [None] * count
         sel = selectors.DefaultSelector()
         for i, s in enumerate(socks):
@@ -244,7 +246,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
         while None in agents or None in mediums:  # hellos: who is who
             for key, _ in sel.select():
                 data, addr = key.fileobj.recvfrom(2048)
-                for m in decode(mavs[key.data], data):
+                for m in _decode(mavs[key.data], data):
                     (agents if m.get_srcComponent() == 191 else mediums)[key.data] = addr
         started = None
         for k in range(periods + 1):
@@ -263,13 +265,13 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                 for key, _ in sel.select():
                     data, _ = key.fileobj.recvfrom(2048)
                     got += sum(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
-                               for m in decode(mavs[key.data], data))
+                               for m in _decode(mavs[key.data], data))
         print((periods - 50) / (time.perf_counter() - started), flush=True)
         print("cpu", time.process_time() - cpu, flush=True)
     elif role == "medium":
         agents_sock = _bound(medium_port)
         vehicle_socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(count)]
-        mav = endpoint(250)
+        mav = _endpoint(250)
         sel = selectors.DefaultSelector()
         sel.register(agents_sock, selectors.EVENT_READ, -1)
         for i, s in enumerate(vehicle_socks):
@@ -287,7 +289,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                     sum(1 for i in range(count) if (i, k) in fixes) < count:
                 for key, _ in sel.select():
                     data, peer = key.fileobj.recvfrom(2048)
-                    for m in decode(mav, data):
+                    for m in _decode(mav, data):
                         if key.data < 0:
                             addr[m.array_id] = peer
                             tx[(m.array_id, round(m.time_usec / 50_000))] = m.data[0]
@@ -300,7 +302,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
         print("cpu", time.process_time() - cpu, flush=True)
     elif "+" not in role:  # agentI: one agent, one process (the benchmark's limit)
         i = int(role[5:])
-        mav = endpoint(i + 1)
+        mav = _endpoint(i + 1)
         mav.srcComponent = 191
         vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         medium = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -321,7 +323,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                 cpu = time.process_time()
             for key, _ in sel.select():
                 data, _ = key.fileobj.recvfrom(2048)
-                for m in decode(mav, data):
+                for m in _decode(mav, data):
                     if m.get_type() == "LOCAL_POSITION_NED":
                         telemetry.add(round(m.time_boot_ms / 50))
                     elif m.get_type() == "DEBUG_FLOAT_ARRAY":
@@ -344,7 +346,7 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
         first, _, many = role[5:].partition("+")
         medium = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         medium.bind((HOST, 0))
-        agents = {i: _LimitAgent(i, base_port, medium_port, endpoint(i + 1), TX_VALUES, medium)
+        agents = {i: _LimitAgent(i, base_port, medium_port, _endpoint(i + 1), TX_VALUES, medium)
                   for i in range(int(first), int(first) + int(many))}
         sel = selectors.DefaultSelector()
         sel.register(medium, selectors.EVENT_READ, None)
@@ -357,12 +359,12 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
             for key, _ in sel.select():
                 data, _ = key.fileobj.recvfrom(2048)
                 if key.data is None:  # the medium's: each frame for the agent it names
-                    for m in decode(any_mav, data):
+                    for m in _decode(any_mav, data):
                         agent = woken[m.array_id] = agents[m.array_id]
                         agent.on_message(m)
                     continue
                 agent = woken[key.data.i] = key.data
-                for m in decode(agent.mav, data):
+                for m in _decode(agent.mav, data):
                     agent.on_message(m)
             samples = []
             for agent in woken.values():  # as the one agent: after the wake-up's datagrams
@@ -385,12 +387,7 @@ class _LimitAgent:
 
     def __init__(self, i: int, base_port: int, medium_port: int, mav, tx_values: tuple,
                  medium: socket.socket) -> None:
-        from pymavlink.dialects.v20 import common as mavlink
-
-        from chaoslink.protocol import SetPositionTargetLocalNed
-
         self.i, self.mav, self.tx_values = i, mav, tx_values
-        self.SetPositionTargetLocalNed = SetPositionTargetLocalNed
         mav.srcComponent = 191
         self.vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.medium = medium  # the group's one socket to the medium
@@ -415,7 +412,7 @@ class _LimitAgent:
         samples = []
         while self.motion < periods and self.motion in self.telemetry and \
                 self.motion <= self.chaos + 1:
-            self.vehicle.sendto(self.SetPositionTargetLocalNed(
+            self.vehicle.sendto(SetPositionTargetLocalNed(
                 (self.motion + 1) * 50, i + 1, 1, 1, 0b110000111111, 0, 0, 0, 0, 0, 0, 0.1,
                 0.2, 0, 0, 0).pack(mav), self.vehicle_addr)
             self.motion += 1
@@ -520,23 +517,6 @@ def _rt_role(role: str, count: int, periods: int, base_port: int, medium_port: i
     """One process of :func:`realtime_floor`. Ports: vehicle i base + 10 i, its agent's
     links base + 10 i + 1 (vehicle) and + 2 (medium), the emulator's link to it + 3, the
     emulator's agents' link ``medium_port``."""
-    from pymavlink.dialects.v20 import common as mavlink
-
-    from chaoslink.protocol import (
-        GlobalPositionInt,
-        LocalPositionNed,
-        SetPositionTargetLocalNed,
-        split_frames,
-    )
-    from chaoslink.protocol import decode_lean as decode_frame
-    from chaoslink.transport import BUNDLE, bundled
-
-    def decode(mav, data):
-        return [decode_frame(frame, mav) for frame in split_frames(data)[0]]
-
-    def endpoint(sysid, compid=1):
-        return mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-
     period = 1.0 / rate
     grace = 0.5 * period
     slots = max(1, round(rate / 20.0))  # periods between two telemetry messages (20 Hz)
@@ -544,20 +524,20 @@ def _rt_role(role: str, count: int, periods: int, base_port: int, medium_port: i
     sel = selectors.DefaultSelector()
     if role == "rt-plant":
         socks = [_rt_socket(base_port + 10 * i) for i in range(count)]
-        mavs = [endpoint(i + 1) for i in range(count)]
+        mavs = [_endpoint(i + 1) for i in range(count)]
         for i, s in enumerate(socks):
             sel.register(s, selectors.EVENT_READ, i)
     elif role == "rt-medium":
         agents_sock = _rt_socket(medium_port)
         vehicle_socks = [_rt_socket(base_port + 10 * i + 3) for i in range(count)]
-        mav = endpoint(250)
+        mav = _endpoint(250)
         sel.register(agents_sock, selectors.EVENT_READ)
     else:
         first, _, many = role[len("rt-agent"):].partition("+")
         ids = range(int(first), int(first) + int(many))
         vehicles = {i: _rt_socket(base_port + 10 * i + 1) for i in ids}
         medium = _rt_socket(base_port + 10 * ids[0] + 2)  # the group's one chaos link
-        mavs = {i: endpoint(i + 1, 191) for i in ids}
+        mavs = {i: _endpoint(i + 1, 191) for i in ids}
         sel.register(medium, selectors.EVENT_READ)
     print("ready", flush=True)
     start = float(sys.stdin.readline())
@@ -573,7 +553,7 @@ def _rt_role(role: str, count: int, periods: int, base_port: int, medium_port: i
             while time.monotonic() < t_k:  # the setpoints that come meanwhile
                 for key, _ in wait(t_k):
                     for data, _, _ in _stamped(key.fileobj):
-                        setpoints += len(decode(mavs[key.data], data))
+                        setpoints += len(_decode(mavs[key.data], data))
             if k == 50:
                 cpu = time.process_time()
             for i in range(count):
@@ -596,11 +576,11 @@ def _rt_role(role: str, count: int, periods: int, base_port: int, medium_port: i
             ready = wait(due)
             for s in vehicle_socks:  # passive, as the swarm's emulator reads positions
                 for data, _, _ in _stamped(s):
-                    fixes += len(decode(mav, data))
+                    fixes += len(_decode(mav, data))
             if ready:
                 last = time.monotonic()
                 for data, peer, at in _stamped(agents_sock):
-                    for m in decode(mav, data):
+                    for m in _decode(mav, data):
                         k = round(m.time_usec / us)
                         if k <= relayed and relayed:
                             continue  # too late: relayed without it
@@ -633,14 +613,14 @@ def _rt_role(role: str, count: int, periods: int, base_port: int, medium_port: i
                 if time.monotonic() >= due:
                     break
                 for data, _, at in (_stamped(medium) if wait(due) else []):
-                    for m in decode(mavs[ids[0]], data):
+                    for m in _decode(mavs[ids[0]], data):
                         key = (m.array_id, round(m.time_usec / us))
                         if key in sent and key not in got:
                             got.add(key)
                             latency.append(1e3 * (at - sent.pop(key)))
                 for i, s in vehicles.items():  # passive, as the swarm's agent reads them
                     for data, _, _ in _stamped(s):
-                        telemetry += len(decode(mavs[i], data))
+                        telemetry += len(_decode(mavs[i], data))
             if k == 50:
                 cpu = time.process_time()
             missed += sum(k > 0 and (i, k) not in got for i in ids)
