@@ -189,7 +189,12 @@ class Endpoint:
         next datagram.
         """
         out = []
-        for frame in frames_of(datagram, self.drops):
+        if datagram[:1] == b"\xfd" and len(datagram) >= 3 and \
+                len(datagram) == 12 + datagram[1] + (13 if datagram[2] & 0x01 else 0):
+            frames = (datagram,)  # the usual datagram, one whole frame (_whole_frame, inlined)
+        else:
+            frames = frames_of(datagram, self.drops)
+        for frame in frames:
             if self.signing is not None:
                 reason = self.signing.check(frame)
                 if reason is not None:

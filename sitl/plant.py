@@ -69,6 +69,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -137,6 +138,18 @@ CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
 FLIGHT_SW_VERSION = (1 << 24) | (0 << 16) | (0 << 8) | 0xFF  # 1.0.0 release
 ANSWERABLE = {*SIM_STREAMS, *WALL_STREAMS, mavlink.MAVLINK_MSG_ID_HEARTBEAT,
               mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
+
+
+class _Fields(NamedTuple):
+    """What the position messages of a period carry (:meth:`Plant._fields`)."""
+
+    en: dict  # row → ([east, north], [v_east, v_north]), metres and m/s of the site
+    geodetic: tuple  # (lat, lon, alt) of every row, GLOBAL_POSITION_INT's integers
+
+
+POSITION_FIELDS = frozenset((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                             mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                             mavlink.MAVLINK_MSG_ID_ATTITUDE))
 
 
 def port_of(base: int, index: int) -> int:
@@ -258,6 +271,7 @@ class Plant:
         if on_ground and frame != "copter":
             raise ValueError(f"on_ground: only a copter takes off (frame {frame!r} is on the "
                              "ground already)")
+        self.setpoint_ticks: dict[int, int] = {}  # tick → vehicles whose setpoint is its
         self.vehicles = [Vehicle(i, row, Endpoint(i + 1, 1, signing=signing_for(key, 0, clock)),
                                  adapter) for row, i in enumerate(self.hosted)]
         self.by_link = {self.link(vehicle.index): vehicle for vehicle in self.vehicles}
@@ -640,6 +654,13 @@ class Plant:
         vehicle.setpoint = (mask, position, velocity, accel)
         vehicle.setpoint_sim = self.sim
         vehicle.holding = False
+        counts = self.setpoint_ticks
+        if vehicle.setpoint_tick is not None:
+            if (left := counts[vehicle.setpoint_tick] - 1):
+                counts[vehicle.setpoint_tick] = left
+            else:
+                del counts[vehicle.setpoint_tick]
+        counts[tick] = counts.get(tick, 0) + 1
         vehicle.setpoint_tick = tick
 
     # ------------------------------------------------------------------ the clock
@@ -657,8 +678,8 @@ class Plant:
 
     def _advance_lockstep(self, now: float):
         out = []
-        while self.tick < self.ticks_total and all(
-                v.setpoint_tick == self.tick for v in self.vehicles):
+        while self.tick < self.ticks_total and \
+                self.setpoint_ticks.get(self.tick) == len(self.vehicles):
             self._step(self.tick * self.period, self.k_ex)
             self.tick += 1
             self.sim = self.tick * self.period
@@ -739,12 +760,14 @@ class Plant:
         sim = self.sim
         due_by = sim + 1e-9
         t_ms = int(round(sim * 1e3)) if self.lockstep else None  # the history's key
+        fields = None  # every vehicle's, once: on the first position message due
+        defaults = [(msg_id, SIM_STREAMS[msg_id] if self.default_streams else None)
+                    for msg_id in self.sim_streams]  # (self._interval, inlined: every period)
         for vehicle in self.vehicles:
             if vehicle.back_at is not None:
                 continue  # rebooting
             link = self.link(vehicle.index)
-            for msg_id in self.sim_streams:  # (self._interval, inlined: every period)
-                default = SIM_STREAMS[msg_id] if self.default_streams else None
+            for msg_id, default in defaults:
                 due_to = []
                 for peer, streams in vehicle.peers.items():
                     interval = streams.intervals.get(msg_id, default)
@@ -757,7 +780,9 @@ class Plant:
                         streams.next_due[msg_id] = sim + interval
                         due_to.append(peer)
                 if due_to or (msg_id == ALWAYS_KEPT and t_ms is not None):
-                    message = self._message(vehicle, msg_id)
+                    if fields is None and msg_id in POSITION_FIELDS:
+                        fields = self._fields()
+                    message = self._message(vehicle, msg_id, fields)
                     if due_to:
                         data = vehicle.endpoint.encode(message)
                         for peer in due_to:
@@ -794,20 +819,19 @@ class Plant:
                                                  vehicle.adapter.autopilot, base, vehicle.mode,
                                                  state, 3)
 
-    def _message(self, vehicle: Vehicle, msg_id: int):
+    def _message(self, vehicle: Vehicle, msg_id: int, fields: _Fields | None = None):
+        """Vehicle's message ``msg_id`` now; ``fields``: every vehicle's state as the
+        position messages carry it (:meth:`_fields`), worked out once for a period's
+        streams, else for this one message."""
         i = vehicle.row
         t_ms = int(round(self.sim * 1e3)) + self.boot_ms - vehicle.clock_ms
-        local = self._local(i, self.p[i])
-        if self.site.identity:  # Python floats: cheap
-            (east, north), (ve, vn) = local.tolist(), self.v[i].tolist()
-        else:  # the site's one frame, in metres
-            (east, north), (ve, vn) = self.site.to_en(local).tolist(), \
-                self.site.to_en(self.v[i]).tolist()
+        if msg_id in POSITION_FIELDS:
+            (east, north), (ve, vn) = (fields or self._fields(i)).en[i]
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return LocalPositionNed(
                 t_ms, north, east, -vehicle.height, vn, ve, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            lat, lon, alt = self._global()
+            lat, lon, alt = (fields or self._fields(i)).geodetic
             heading = int(round(math.degrees(math.atan2(ve, vn)) % 360 * 100)) \
                 if math.hypot(ve, vn) > 1e-3 else 65535
             lift = int(round((vehicle.height - self.site.altitude) * 1e3))  # 0 at altitude
@@ -847,6 +871,23 @@ class Plant:
                 CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
                 vehicle.index + 1)
         raise ValueError(f"message {msg_id} is not one the plant sends")
+
+    def _fields(self, row: int | None = None) -> _Fields:
+        """The vehicles' positions and velocities in the site's (east, north) metres,
+        Python floats, and their GLOBAL_POSITION_INT fields: of every vehicle (a
+        period's streams: one conversion for all, not one a message), or of ``row``
+        alone (``en`` then holds that row only)."""
+        rows = range(len(self.vehicles)) if row is None else (row,)
+        p, v = self.p, self.v
+        if self.local_origin is not None:
+            p = p - self.local_origin  # (row by row, as self._local: the same floats)
+        if self.site.identity:  # Python floats: cheap
+            en = dict(zip(rows, zip(p.tolist(), v.tolist()))) if row is None else \
+                {row: (p[row].tolist(), v[row].tolist())}
+        else:  # the site's one frame, in metres, one vehicle at a time as ever
+            to_en = self.site.to_en
+            en = {i: (to_en(p[i]).tolist(), to_en(v[i]).tolist()) for i in rows}
+        return _Fields(en, self._global())
 
     def _local(self, i: int, point: np.ndarray) -> np.ndarray:
         """A workspace point relative to vehicle ``i``'s local NED origin."""

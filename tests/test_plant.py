@@ -1,5 +1,6 @@
 """The SITL plant as an autopilot, driven sans-I/O the way a ground station drives it."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -10,7 +11,8 @@ from chaoslink import load
 from chaoslink.protocol import Endpoint
 from chaoslink.simulate import prepare
 from chaoslink.vehicle import ARDUPILOT_ROVER, ARMED, PX4, VELOCITY_ONLY, adapter_for
-from sitl.plant import Plant
+from chaoslink.wire import Site
+from sitl.plant import POSITION_FIELDS, Plant, Streams
 
 ACCEPTED, DENIED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED
 
@@ -407,3 +409,35 @@ def test_a_reboot_silences_the_vehicle_then_it_boots_afresh():
     gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                 now=back)
     assert gcs.last("LOCAL_POSITION_NED").time_boot_ms < 1000  # counting from its boot
+
+
+@pytest.mark.parametrize("site", [None, Site(heading=30.0, scale=2.5)])
+@pytest.mark.parametrize("local_origin", ["site", "boot"])
+def test_a_period_s_streamed_positions_are_each_vehicle_s_own_as_a_request_answers(
+        site, local_origin):
+    """The streams work out every vehicle's position fields at once, a request one
+    vehicle's alone: both give each vehicle its own, to the bit, on any site and origin
+    (moved vehicles, so that no two rows are alike)."""
+    sc = load("five-robots")
+    if site is not None:
+        sc = dataclasses.replace(sc, site=site)
+    plant = Plant(sc, lockstep=False, free_run=True, local_origin=local_origin)
+    rng = np.random.default_rng(7)
+    plant.p += rng.normal(0.0, 3.0, plant.p.shape)
+    plant.v[:] = rng.normal(0.0, 1.0, plant.v.shape)
+    streamed = {vehicle.row: {} for vehicle in plant.vehicles}
+    for vehicle in plant.vehicles:  # a peer asking for every position stream, due now
+        streams = vehicle.peers.setdefault("gcs", Streams())
+        for msg_id in POSITION_FIELDS:
+            streams.intervals[msg_id], streams.next_due[msg_id] = 0.1, 0.0
+    decoder = Endpoint(255, 190)
+    for link, data, _peer in plant._streams(0.0):
+        for message in decoder.receive(data):
+            streamed[plant.by_link[link].row][message.get_msgId()] = bytes(message.get_payload())
+    assert all(POSITION_FIELDS <= set(kept) for kept in streamed.values())
+    for vehicle in plant.vehicles:
+        for msg_id in POSITION_FIELDS:
+            alone = decoder.receive(vehicle.endpoint.encode(plant._message(vehicle, msg_id)))
+            assert bytes(alone[0].get_payload()) == streamed[vehicle.row][msg_id]
+    assert len({kept[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED]
+                for kept in streamed.values()}) == len(plant.vehicles)
