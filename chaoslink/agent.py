@@ -166,6 +166,7 @@ ORIGIN_TOLERANCE = 0.5  # m: a vehicle's local origin this close to the site's i
 LEAD = 1  # lockstep: periods the motion may run ahead of the chaos (module docstring)
 WINDOW = 64  # periods around ours an r may be stamped with (further: dropped, counted)
 TLOG_EVERY = 0.05  # s between writes of the tlog (Agent.idle)
+QUIET_ROOM = 1.0  # × grace (half a period): the least room to the next sample for a send
 POSITION_LIMIT = 1e7  # m: a LOCAL_POSITION_NED further out is not a position
 SPEED_LIMIT = 1e4     # m/s
 TELEMETRY_RATE = ex.TELEMETRY_RATE  # Hz, real time's telemetry (the module docstring)
@@ -363,6 +364,16 @@ class Agent:
             out.extend(self._lockstep(now) if self.lockstep else self._realtime(now))
         return self._logged(out)
 
+    def quiet(self, now: float) -> bool:
+        """Nothing of the exchange due for a while at ``now`` (the loop's clock): in
+        lockstep (whose clock waits), before the real-time clock runs, and in real time
+        once the period's r is in and its rest done, with half a period or more to the
+        next sample: the moment to send the recording (:meth:`idle`). Not between a
+        sample out and its r back, nor just before a sample."""
+        return self.lockstep or self.state != "flying" or self.started_wall is None or \
+            (self.rest is None and self.tick in self.signal
+             and self._wall_of(self.tick) - now >= QUIET_ROOM * self.grace)
+
     def idle(self, *, batch: bool = True, now: float | None = None) -> bool:
         """Everything due is sent: write out the tlog if TLOG_EVERY s have passed, and if
         ``batch``, a send of the recording when one is due. True if it sent one.
@@ -375,7 +386,8 @@ class Agent:
         run goes through many periods in TLOG_EVERY s, and a kill between the two left
         the recording rows newer than anything in the tlog."""
         now = time.monotonic() if now is None else now
-        part = self.part if batch else None
+        part = self.part if batch and self.part is not None and \
+            (self.quiet(now) or self.part.overdue(now)) else None
         if now - self.tlog_written >= TLOG_EVERY or part is not None and part.takes_rows(now):
             self.flush_tlog(now)
         return part is not None and part.idle(now)
@@ -1341,7 +1353,8 @@ class AgentGroup:
         tlog is written out first when the part takes its rows, as an agent alone does."""
         self._refresh()
         sent, now = False, time.monotonic()
-        if self.part is not None:
+        if self.part is not None and (all(agent.quiet(now) for agent in self.agents.values())
+                                      or self.part.overdue(now)):
             if self.part.takes_rows(now):  # the tlogs never behind the recording (Agent.idle)
                 for agent in self.agents.values():
                     agent.flush_tlog(now)

@@ -289,6 +289,7 @@ def free_path(path: Path) -> Path:
 
 
 _WARMED: set[type] = set()  # the kinds of part whose logging path is warm in this process
+OVERDUE = 4  # × max_age: rows this old are sent on the next wake-up, quiet or not (Part.idle)
 
 
 class Part:
@@ -329,6 +330,7 @@ class Part:
         self.rows: list[tuple] = []
         self.oldest: float | None = None  # when the oldest unsent row was added
         self.pending: collections.deque = collections.deque()  # a batch's sends still to go
+        self.batched: float | None = None  # when the pending sends' batch was taken
 
     def _next_file(self) -> None:
         self.path = free_path(self.first)
@@ -361,19 +363,35 @@ class Part:
         last is left to send, and the rows are a full batch or older than ``max_age``)."""
         return not self.pending and self.due(now)
 
-    def idle(self, now: float | None = None) -> bool:
+    def idle(self, now: float | None = None, *, quiet: bool = True) -> bool:
         """One send of a batch if one is :meth:`due` (between periods, off the critical
         path): a process killed outright loses at most ``max_age`` s and a few wake-ups.
         One send, not the batch's all: a send costs 0.2-0.5 ms of CPU here, whatever its
         rows, and the emulator's nine or more in one go stood between its datagrams in
         and its answers out (0.7-0.8 ms in memory against 0.2, ``tools/bench_parts.py``;
-        more in a loaded swarm). True if it sent."""
+        more in a loaded swarm). True if it sent.
+
+        ``quiet``: the service has nothing of its exchange due for a while (a real-time
+        agent whose period is done, an emulator between relays). When it is not, nothing
+        is sent unless :meth:`overdue`: a send takes 0.3-4 ms of wall time in a loaded
+        swarm, and one that ran into the next sample's time held up the period of every
+        agent (README, Performance)."""
+        if not quiet and not self.overdue(now):
+            return False
         if self.takes_rows(now):
             self._batch()
         if not self.pending:
             return False
         self._send_one()
         return True
+
+    def overdue(self, now: float | None = None) -> bool:
+        """Rows, or a batch's sends, waiting longer than ``OVERDUE`` × ``max_age``: sent
+        at the next wake-up, quiet or not (a service that never finds a quiet moment
+        still writes its part)."""
+        now = time.monotonic() if now is None else now
+        since = self.batched if self.pending else self.oldest if self.rows else None
+        return since is not None and now - since > OVERDUE * self.max_age
 
     def flush(self, *, wait: bool = False) -> None:
         """Send the buffered rows, all of their sends (``wait``: and wait until they are
@@ -396,6 +414,7 @@ class Part:
         if self.rows:
             columns = list(zip(*self.rows))
             self.rows = []
+            self.batched = time.monotonic()
             self.pending.extend(self.sends(np.array(columns[0], dtype=float), *columns[1:]))
             self.pending.append(None)  # the batch's end
 
@@ -649,7 +668,10 @@ class _Member:
     def takes_rows(self, now: float | None = None) -> bool:
         return False
 
-    def idle(self, now: float | None = None) -> bool:
+    def idle(self, now: float | None = None, *, quiet: bool = True) -> bool:
+        return False
+
+    def overdue(self, now: float | None = None) -> bool:
         return False
 
 

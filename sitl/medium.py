@@ -229,9 +229,11 @@ class Medium:
         return out
 
     def idle(self) -> None:
-        """Everything due is sent: write out a batch of the recording now."""
+        """Everything due is sent: write out a batch of the recording now; in real time
+        only between relays, with no period collecting its samples (the emulator is
+        on every agent's path: Part.idle)."""
         if self.recorder is not None:
-            self.recorder.idle()
+            self.recorder.idle(quiet=self.lockstep or not self.first_arrival)
 
     def on_timer(self, now: float):
         self.now = now

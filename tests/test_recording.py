@@ -448,3 +448,36 @@ def test_an_agent_s_tlog_is_written_out_when_its_recording_takes_its_rows(tmp_pa
     record = 8 + len(heartbeat[1])
     assert sent and not part.rows
     assert sizes == [record, record, 3 * record]
+
+
+def test_a_part_told_it_is_not_quiet_holds_its_rows_until_they_are_overdue(tmp_path):
+    """Part.idle(quiet=False) sends nothing that is merely due (older than max_age), and
+    sends what is overdue (older than OVERDUE × max_age), rows or a batch's sends left;
+    quiet, it sends what is due. Every row is in the file at the end."""
+    from rerun.chunk import RrdReader
+
+    from chaoslink.recording import OVERDUE, AgentPart, ChannelPart, _columns, _series
+
+    part = AgentPart(tmp_path / "agent.rrd", "rid-q", 0, max_age=0.1)
+    part.add(0.0, np.zeros(3), 1.0, 0.5)
+    born = part.oldest
+    assert part.due(born + 0.2) and not part.overdue(born + 0.2)
+    assert part.idle(born + 0.2, quiet=False) is False and len(part.rows) == 1
+    assert part.idle(born + 0.2) is True and not part.rows  # quiet: due is enough
+    part.add(0.5, np.ones(3), 2.0, 0.25)
+    born = part.oldest
+    assert part.idle(born + OVERDUE * 0.1 - 0.01, quiet=False) is False
+    assert part.idle(born + OVERDUE * 0.1 + 0.01, quiet=False) is True and not part.rows
+    part.close()
+    got_t, sigma = _series(_columns(RrdReader(str(part.path)).stream().to_chunks()),
+                           "/vehicles/0/sigma", tmp_path)
+    np.testing.assert_allclose(got_t / 1e9, [0.0, 0.5])
+    np.testing.assert_allclose(sigma, [1.0, 2.0])
+
+    medium = ChannelPart(tmp_path / "medium.rrd", "rid-q", stats=("sent",), max_age=0.0)
+    medium.add(0.0, np.zeros((2, 2)), np.eye(2), [(1,), (2,)])
+    assert medium.idle(quiet=True) is True and medium.pending  # one send of the batch's
+    left = len(medium.pending)
+    assert medium.idle(medium.batched, quiet=False) is False and len(medium.pending) == left
+    assert medium.idle(medium.batched + 0.01, quiet=False) is True  # overdue at once: 4 × 0
+    medium.close()

@@ -997,3 +997,78 @@ def test_a_real_time_agent_streams_its_setpoints_at_its_rate_each_flown_until_th
         assert ex.setpoint_every(kind, 0.01, False, 20.0) == 1
     with pytest.raises(ValueError, match="setpoint rate must be a positive"):
         Agent(scenario, 0, lockstep=False, setpoint_rate=0.0)
+
+
+def test_in_real_time_the_recording_goes_out_between_the_exchanges_not_in_them(
+        tmp_path, monkeypatch):
+    """A real-time agent sends its recording only once its period's r is in and its rest
+    done, with half a period or more to its next sample; the emulator only with no
+    period collecting samples. (A send takes 0.3-4 ms of wall time in a loaded swarm;
+    one that ran into the next sample held up every agent's period.) Rows come due by
+    their age, at any wake-up; they wait for the next quiet one, a period at most."""
+    import time
+
+    from chaoslink import recording
+    from chaoslink.recording import AgentPart, ChannelPart
+
+    bus = Bus()
+    monkeypatch.setattr(time, "monotonic", lambda: bus.now)  # the parts' clock: the bus's
+    monkeypatch.setattr(recording, "OVERDUE", 1e9)  # (quiet or nothing: never overdue)
+    scenario = load_scenario("static-five", {"duration": 4.0, "coupling": "sampled",
+                                             "exchange_period": 0.05,
+                                             "record_interval": 0.1})
+    age = 0.23  # s, max_age: not a multiple of the period, so rows fall due anywhere
+    plant = Plant(scenario, lockstep=False, clock_start=0.0)
+    medium = Medium(scenario, lockstep=False,
+                    recorder=ChannelPart(tmp_path / "medium.rrd", "rid", stats=STATS,
+                                         max_age=age))
+    agents = [Agent(scenario, i, lockstep=False,
+                    part=AgentPart(tmp_path / f"agent-{i}.rrd", "rid", i, max_age=age))
+              for i in range(scenario.n_agents)]
+    seen = {"agent": [], "medium": []}
+    waited = {"agent": [], "medium": []}
+
+    def watch(kind, part, quiet):
+        send_one, batch = part._send_one, part._batch
+
+        def sending(**kw):
+            seen[kind].append(quiet())
+            send_one(**kw)
+
+        def batching():
+            if part.rows:
+                waited[kind].append(bus.now - part.oldest)
+            batch()
+        part._send_one, part._batch = sending, batching
+
+    agent = agents[2]
+    watch("agent", agent.part, lambda: (
+        agent.state != "flying" or agent.started_wall is None or
+        (agent.tick in agent.signal and agent.rest is None
+         and agent._wall_of(agent.tick) - bus.now >= agent.grace)))
+    watch("medium", medium.recorder, lambda: not medium.first_arrival)
+    def idle_after(service, name):  # idle after every call, as serve calls it
+        inner = getattr(service, name)
+
+        def after(*args):
+            out = inner(*args)
+            service.idle()
+            return out
+        setattr(service, name, after)
+
+    for service in [medium, *agents]:
+        idle_after(service, "on_datagram")
+        idle_after(service, "on_timer")
+    bus.add("plant", plant)
+    bus.add("medium", medium)
+    for i, a in enumerate(agents):
+        bus.add(f"agent{i}", a)
+        bus.connect((f"agent{i}", "vehicle"), ("plant", f"vehicle-{i}"))
+        bus.connect((f"agent{i}", "medium"), ("medium", "agents"))
+        bus.connect(("medium", f"vehicle-{i}"), ("plant", f"vehicle-{i}"))
+    bus.run(lambda: all(a.done() for a in agents) and medium.finished, max_time=60.0,
+            step=0.01)
+    assert len(seen["agent"]) >= 10 and all(seen["agent"])
+    assert len(seen["medium"]) >= 10 and all(seen["medium"])
+    for kind, ages in waited.items():  # due at max_age; sent at the first quiet wake-up
+        assert max(ages) <= age + 2 * 0.05 + 0.01 + 1e-9, kind
