@@ -1353,8 +1353,9 @@ class AgentGroup:
         tlog is written out first when the part takes its rows, as an agent alone does."""
         self._refresh()
         sent, now = False, time.monotonic()
-        if self.part is not None and (all(agent.quiet(now) for agent in self.agents.values())
-                                      or self.part.overdue(now)):
+        if self.part is not None and self.part.due(now) and (
+                all(agent.quiet(now) for agent in self.agents.values())
+                or self.part.overdue(now)):
             if self.part.takes_rows(now):  # the tlogs never behind the recording (Agent.idle)
                 for agent in self.agents.values():
                     agent.flush_tlog(now)

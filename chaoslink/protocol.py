@@ -189,11 +189,8 @@ class Endpoint:
         next datagram.
         """
         out = []
-        if datagram[:1] == b"\xfd" and len(datagram) >= 3 and \
-                len(datagram) == 12 + datagram[1] + (13 if datagram[2] & 0x01 else 0):
-            frames = (datagram,)  # the usual datagram, one whole frame (_whole_frame, inlined)
-        else:
-            frames = frames_of(datagram, self.drops)
+        # (the usual datagram, one whole frame, as it is: frames_of would find the same)
+        frames = (datagram,) if _whole_frame(datagram) else frames_of(datagram, self.drops)
         for frame in frames:
             if self.signing is not None:
                 reason = self.signing.check(frame)

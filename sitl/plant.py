@@ -826,12 +826,13 @@ class Plant:
         i = vehicle.row
         t_ms = int(round(self.sim * 1e3)) + self.boot_ms - vehicle.clock_ms
         if msg_id in POSITION_FIELDS:
-            (east, north), (ve, vn) = (fields or self._fields(i)).en[i]
+            fields = fields or self._fields(i)
+            (east, north), (ve, vn) = fields.en[i]
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return LocalPositionNed(
                 t_ms, north, east, -vehicle.height, vn, ve, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            lat, lon, alt = (fields or self._fields(i)).geodetic
+            lat, lon, alt = fields.geodetic
             heading = int(round(math.degrees(math.atan2(ve, vn)) % 360 * 100)) \
                 if math.hypot(ve, vn) > 1e-3 else 65535
             lift = int(round((vehicle.height - self.site.altitude) * 1e3))  # 0 at altitude
@@ -877,16 +878,15 @@ class Plant:
         Python floats, and their GLOBAL_POSITION_INT fields: of every vehicle (a
         period's streams: one conversion for all, not one a message), or of ``row``
         alone (``en`` then holds that row only)."""
-        rows = range(len(self.vehicles)) if row is None else (row,)
         p, v = self.p, self.v
         if self.local_origin is not None:
             p = p - self.local_origin  # (row by row, as self._local: the same floats)
-        if self.site.identity:  # Python floats: cheap
-            en = dict(zip(rows, zip(p.tolist(), v.tolist()))) if row is None else \
-                {row: (p[row].tolist(), v[row].tolist())}
+        if self.site.identity and row is None:  # Python floats of all rows at once
+            en = dict(enumerate(zip(p.tolist(), v.tolist())))
         else:  # the site's one frame, in metres, one vehicle at a time as ever
             to_en = self.site.to_en
-            en = {i: (to_en(p[i]).tolist(), to_en(v[i]).tolist()) for i in rows}
+            en = {i: (to_en(p[i]).tolist(), to_en(v[i]).tolist())
+                  for i in (range(len(self.vehicles)) if row is None else (row,))}
         return _Fields(en, self._global())
 
     def _local(self, i: int, point: np.ndarray) -> np.ndarray:

@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from chaoslink.errors import ChaoslinkError
+from chaoslink.protocol import check_relay
 from chaoslink.transport import PARENT_ENV
 from sitl.plant import port_of
 from sitl.spawn import DEFAULT_START_METHOD, START_METHODS, Forked, can_fork
@@ -244,8 +245,6 @@ def run(scenario_arg: str, overrides: dict, out: Path, options: Options, *,
 
     scenario = load_scenario(scenario_arg, overrides)
     if scenario.identification is not None:  # (the formation law: three agents)
-        from chaoslink.protocol import check_relay
-
         check_relay(scenario.n_agents)  # before any process starts
     the_plan = plan(scenario.n_agents, base_port=options.base_port,
                     medium_port=options.medium_port,

@@ -1059,13 +1059,7 @@ def test_in_real_time_the_recording_goes_out_between_the_exchanges_not_in_them(
     for service in [medium, *agents]:
         idle_after(service, "on_datagram")
         idle_after(service, "on_timer")
-    bus.add("plant", plant)
-    bus.add("medium", medium)
-    for i, a in enumerate(agents):
-        bus.add(f"agent{i}", a)
-        bus.connect((f"agent{i}", "vehicle"), ("plant", f"vehicle-{i}"))
-        bus.connect((f"agent{i}", "medium"), ("medium", "agents"))
-        bus.connect(("medium", f"vehicle-{i}"), ("plant", f"vehicle-{i}"))
+    bus.swarm(plant, medium, agents)
     bus.run(lambda: all(a.done() for a in agents) and medium.finished, max_time=60.0,
             step=0.01)
     assert len(seen["agent"]) >= 10 and all(seen["agent"])
