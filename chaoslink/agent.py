@@ -313,7 +313,7 @@ class Agent:
         self.rest_waits = True  # for the loop's next wake-up (AgentGroup: False)
         self.samples = Samples()
         self.keep_samples = keep_samples  # a process writes them to its part instead
-        K.warm(self.setup, plant=False)
+        K.warm(self.setup, plant=False, channel=False)
         self.detector = EventDetector(index, scenario.detector, scenario.record_interval)
         self.tlog = tlog
         self.tlog_written = 0.0  # when the tlog was last written out (time.monotonic)

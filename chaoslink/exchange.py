@@ -30,10 +30,10 @@ from typing import NamedTuple
 import numpy as np
 
 from . import estimator as est_mod
-from .channel import gains as channel_gains
 from .formation import bearings as formation_bearings
 from .formation import control_from_bearings as formation_control
 from .formation import drag
+from .kernel import gains as compiled_gains
 from .motion import control as leader_control
 from .motion import leader_center, repulsion, scan
 from .oscillators import output
@@ -146,7 +146,7 @@ def plant_positions(p: np.ndarray, scenario) -> np.ndarray:
 def medium_signal(p_medium: np.ndarray, h_tx: np.ndarray, scenario,
                   beta: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """(r delivered to every agent, the gains used) from transmitted H."""
-    a = channel_gains(p_medium, scenario.obstacles, scenario.channel, beta)
+    a = compiled_gains(p_medium, scenario.obstacles, scenario.channel, beta)
     return f32(a @ h_tx), a
 
 

@@ -46,6 +46,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from chaoslink import exchange as ex
+from chaoslink import kernel as K
 from chaoslink.errors import SimulationError
 from chaoslink.protocol import (
     BYE,
@@ -190,6 +191,8 @@ class Medium:
         self.held_periods = 0      # periods relayed with some agent's sample held
         self._wait = 0.5 * self.period / self.time_scale  # s a period waits for stragglers
         self.hold = ex.hold_periods(self.period)  # then a silent agent's H is 0
+        if self.setup.moving:
+            K.warm(self.setup, chaos=False, plant=False)  # the gains, every period
         if self.recorder is not None:
             n = self.count
             self.recorder.warm(0.0, np.zeros((n, 2)), np.zeros((n, n)), stats_row(self.stats))

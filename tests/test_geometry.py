@@ -86,6 +86,39 @@ def test_compiled_geometry_agrees_with_the_reference(scene):
     np.testing.assert_allclose(got_r, ref_r, rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("channel", [Channel(), Channel(tau=2.7, range_max=9.0),
+                                     Channel(tau=0.0, min_distance=0.5)])
+def test_compiled_gains_are_the_reference_s_bits(scene, channel):
+    """The sampled exchange forms r with kernel.gains (the channel emulator and simulate's
+    sampled mode alike): it is channel.gains to the bit, with and without noise, blocked
+    and clear, inside range and beyond, vehicles on one spot; for a τ other than 2 or 0,
+    to the last bit or two (NumPy's d**-τ on an array and numba's on a number differ
+    there: 0x1.a3c814035e6c9p-9 against ...cap-9)."""
+    obstacles, _ = scene
+    rng = np.random.default_rng(3)
+    blocked = clear = 0
+    for count in (1, 2, 5, 12):
+        for _ in range(40):
+            p = rng.uniform(-12, 12, (count, 2))
+            p[-1] = p[0] if count > 1 and rng.random() < 0.2 else p[-1]
+            beta = rng.normal(0.0, 0.6, (count, count))
+            beta = np.triu(beta, 1) + np.triu(beta, 1).T
+            for noise in (None, beta):
+                want = gains(p, obstacles, channel, noise)
+                got = K.gains(p, obstacles, channel, noise)
+                if channel.tau in (0.0, 2.0):
+                    assert got.tobytes() == want.tobytes()
+                else:
+                    np.testing.assert_allclose(got, want, rtol=4e-16, atol=0)
+                    assert np.array_equal(got == 0, want == 0)
+            off = ~np.eye(count, dtype=bool)
+            blocked += int(np.sum((want == 0) & off))
+            clear += int(np.sum(want > 0))
+    assert blocked > 100 and clear > 100  # both outcomes exercised
+    np.testing.assert_array_equal(K.gains(np.zeros((3, 2)), Obstacles(), channel),
+                                  gains(np.zeros((3, 2)), Obstacles(), channel))
+
+
 def test_gains_path_loss_blocking_and_range():
     wall = Obstacles((np.array([[4.0, -1.0], [6.0, -1.0], [6.0, 1.0], [4.0, 1.0]]),))
     p = np.array([[0.0, 0.0], [2.0, 0.0], [10.0, 0.0], [0.0, 30.0]])
