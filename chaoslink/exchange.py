@@ -34,8 +34,9 @@ from .formation import bearings as formation_bearings
 from .formation import control_from_bearings as formation_control
 from .formation import drag
 from .kernel import gains as compiled_gains
+from .kernel import scan as compiled_scan
 from .motion import control as leader_control
-from .motion import leader_center, repulsion, scan
+from .motion import leader_center, repulsion
 from .oscillators import output
 from .topology import estimated_distances, three_node_adjacency
 from .tracks import positions as track_positions
@@ -131,7 +132,7 @@ def telemetry(p: np.ndarray, v: np.ndarray) -> Telemetry:
 def sensed_push(p: np.ndarray, v: np.ndarray, scenario) -> np.ndarray:
     """F_O from a sweep of the true geometry, as OBSTACLE_DISTANCE delivers the ranges."""
     motion = scenario.motion
-    ranges, directions = scan(p, v, motion.sensor, scenario.obstacles)
+    ranges, directions = compiled_scan(p, v, motion.sensor, scenario.obstacles)
     return repulsion(scan_wire(ranges, motion.sensor.max_range), directions, motion)
 
 

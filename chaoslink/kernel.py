@@ -21,6 +21,7 @@ import numpy as np
 from numba import njit
 
 from .estimator import N_FLOOR, RESCALE
+from .motion import ray_directions
 from .oscillators import HARMONIC, LORENZ
 from .tracks import C_A as T_A
 from .tracks import C_B as T_B
@@ -153,6 +154,29 @@ def _ray_distance(ox: float, oy: float, ux: float, uy: float, max_range: float,
             if s >= 0.0 and s <= 1.0:
                 best = t
     return best
+
+
+@njit(cache=True)
+def _ray_distances(origins: np.ndarray, directions: np.ndarray, max_range: float,
+                   edges: np.ndarray, bounds: np.ndarray, owner: np.ndarray,
+                   out: np.ndarray) -> None:
+    for i in range(directions.shape[0]):
+        for k in range(directions.shape[1]):
+            out[i, k] = _ray_distance(origins[i, 0], origins[i, 1], directions[i, k, 0],
+                                      directions[i, k, 1], max_range, edges, bounds, owner)
+
+
+def scan(p: np.ndarray, v: np.ndarray, sensor, obstacles) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`chaoslink.motion.scan` with the ranges compiled: the same rays, each range
+    within 1e-12 of NumPy's (tests/test_geometry.py), so the same centimetres on the
+    wire; for five vehicles' 72 rays and an obstacle, a fraction of NumPy's 78 µs. The
+    plant's range finder and simulate's sampled mode sweep with it."""
+    directions = np.ascontiguousarray(ray_directions(v, sensor))
+    ranges = np.empty(directions.shape[:2])
+    _ray_distances(np.ascontiguousarray(p, dtype=np.float64), directions,
+                   float(sensor.max_range), obstacles.edges, obstacles.bounds, obstacles.owner,
+                   ranges)
+    return ranges, directions
 
 
 # --------------------------------------------------------------------------- channel
@@ -708,7 +732,8 @@ def plant_steps(dt: float, kind: int, p: np.ndarray, v: np.ndarray, accel: np.nd
 def warm(setup, *, chaos: bool = True, plant: bool = True, channel: bool = True) -> None:
     """Call the per-period steps once on throwaway copies: compiles them, or loads them
     from numba's cache, before a swarm process needs them (done in its first period, the
-    loading alone made a real-time period 0.1-1 s late). ``channel``: :func:`gains`."""
+    loading alone made a real-time period 0.1-1 s late). ``channel``: :func:`gains`;
+    ``plant``, of the leader kind: its range finder's :func:`scan` too."""
     init = setup.initial
     if channel:
         sc = setup.scenario
@@ -722,3 +747,5 @@ def warm(setup, *, chaos: bool = True, plant: bool = True, channel: bool = True)
         form = _formation_array(sc) if setup.kind == "formation" else np.zeros((1, 6))
         plant_steps(sc.dt, LEADER, init.p[:1].copy(), init.v[:1].copy(), np.zeros((1, 2)), 0.0,
                     1, form[:1])
+        if setup.kind == "leader":
+            scan(init.p, init.v, sc.motion.sensor, sc.obstacles)

@@ -76,7 +76,6 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from chaoslink import exchange as ex
 from chaoslink import kernel as K
-from chaoslink.motion import scan
 from chaoslink.protocol import (
     Attitude,
     Endpoint,
@@ -917,7 +916,7 @@ class Plant:
         vehicles at once, as the in-process simulator sweeps them)."""
         if self.scan_cache is None or self.scan_cache[0] != self.sim:
             sensor = self.sc.motion.sensor
-            ranges, _ = scan(self.p, self.v, sensor, self.sc.obstacles)
+            ranges, _ = K.scan(self.p, self.v, sensor, self.sc.obstacles)
             self.scan_cache = (self.sim, ranges_to_cm(ranges[:, :SECTORS], sensor.max_range))
         return self.scan_cache[1]
 

@@ -143,3 +143,23 @@ def test_obstacle_validation_names_the_polygon():
         Obstacles((np.array([[0.0, 0.0], [1.0, 1.0]]),))
     with pytest.raises(ScenarioError, match="zero area"):
         Obstacles((np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]),))
+
+
+def test_the_compiled_scan_sweeps_the_same_rays_to_the_same_centimetres(scene):
+    """The plant's range finder and simulate's sampled mode sweep with kernel.scan: NumPy's
+    rays, each range within 1e-12 of NumPy's, so the same centimetres on the wire."""
+    from chaoslink.motion import RangeSensor, scan
+    from chaoslink.wire import ranges_to_cm
+
+    obstacles, _ = scene
+    rng = np.random.default_rng(13)
+    for sensor in (RangeSensor(), RangeSensor(fov_deg=120.0, max_range=3.0, n_rays=9)):
+        p, v = rng.uniform(-12, 12, (30, 2)), rng.normal(size=(30, 2))
+        want, want_rays = scan(p, v, sensor, obstacles)
+        got, rays = K.scan(p, v, sensor, obstacles)
+        np.testing.assert_array_equal(rays, want_rays)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+        hits = want < sensor.max_range
+        assert 10 < hits.sum() < hits.size  # returns and misses both
+        np.testing.assert_array_equal(ranges_to_cm(got, sensor.max_range),
+                                      ranges_to_cm(want, sensor.max_range))
