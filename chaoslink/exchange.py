@@ -34,8 +34,8 @@ from .formation import bearings as formation_bearings
 from .formation import control_from_bearings as formation_control
 from .formation import drag
 from .kernel import gains as compiled_gains
+from .kernel import leader_control as compiled_control
 from .kernel import scan as compiled_scan
-from .motion import control as leader_control
 from .motion import leader_center, repulsion
 from .oscillators import output
 from .topology import estimated_distances, three_node_adjacency
@@ -187,7 +187,7 @@ def command(scenario, t: float, t_next: float, telem: Telemetry, push: np.ndarra
     kind = getattr(motion, "kind", "static")
     count = telem.p.shape[0]
     if kind == "leader":
-        return Command(f32(leader_control(t, telem.p, telem.v, push, offsets, motion)))
+        return Command(f32(compiled_control(t, telem.p, telem.v, push, offsets, motion)))
     if kind == "formation":
         blocked = scenario.identification.blocked_fraction if scenario.identification else 0.05
         d_hat, linked = estimated_distances(three_node_adjacency(relay.sigma),

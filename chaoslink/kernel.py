@@ -309,6 +309,29 @@ def _control(prm: np.ndarray, t: float, p: np.ndarray, v: np.ndarray, push: np.n
         u[i, 1] = u1 * scale
 
 
+def leader_control(t: float, p: np.ndarray, v: np.ndarray, push: np.ndarray,
+                   offsets: np.ndarray, motion) -> np.ndarray:
+    """:func:`chaoslink.motion.control`, compiled (the kernel's own control law): within a
+    bit or two of NumPy's (tests/test_motion.py), in a few µs where NumPy's calls on an
+    agent's one row take some 25. Every agent of the swarm and simulate's sampled mode
+    command with it (exchange.command)."""
+    prm, waypoints = _leader_parameters(motion)
+    u = np.empty((len(p), 2))
+    _control(prm, float(t), np.ascontiguousarray(p, dtype=np.float64),
+             np.ascontiguousarray(v, dtype=np.float64),
+             np.ascontiguousarray(push, dtype=np.float64),
+             np.ascontiguousarray(offsets, dtype=np.float64), waypoints, u)
+    return u
+
+
+@functools.lru_cache(maxsize=16)
+def _leader_parameters(motion) -> tuple[np.ndarray, np.ndarray]:
+    prm = np.zeros(N_PARAMS)
+    prm[P_AMP], prm[P_LEN] = motion.leader.amplitude, motion.leader.length
+    prm[P_DAMP], prm[P_AMAX] = motion.damping, motion.accel_max
+    return prm, np.ascontiguousarray(motion.leader.array())
+
+
 # --------------------------------------------------------------------------- tracks, formation
 
 
@@ -729,12 +752,17 @@ def plant_steps(dt: float, kind: int, p: np.ndarray, v: np.ndarray, accel: np.nd
                                                   + 2.0 * k[2, i, 2 + q] + k[3, i, 2 + q])
 
 
-def warm(setup, *, chaos: bool = True, plant: bool = True, channel: bool = True) -> None:
+def warm(setup, *, chaos: bool = True, plant: bool = True, channel: bool = True,
+         control: bool = True) -> None:
     """Call the per-period steps once on throwaway copies: compiles them, or loads them
     from numba's cache, before a swarm process needs them (done in its first period, the
     loading alone made a real-time period 0.1-1 s late). ``channel``: :func:`gains`;
-    ``plant``, of the leader kind: its range finder's :func:`scan` too."""
+    ``plant``, of the leader kind: its range finder's :func:`scan` too; ``control``, of
+    that kind: :func:`leader_control`."""
     init = setup.initial
+    if control and setup.kind == "leader":
+        leader_control(0.0, init.p, init.v, np.zeros_like(init.p), setup.offsets,
+                       setup.scenario.motion)
     if channel:
         sc = setup.scenario
         gains(init.p, sc.obstacles, sc.channel)

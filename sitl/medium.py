@@ -192,7 +192,7 @@ class Medium:
         self._wait = 0.5 * self.period / self.time_scale  # s a period waits for stragglers
         self.hold = ex.hold_periods(self.period)  # then a silent agent's H is 0
         if self.setup.moving:
-            K.warm(self.setup, chaos=False, plant=False)  # the gains, every period
+            K.warm(self.setup, chaos=False, plant=False, control=False)  # the gains, every period
         if self.recorder is not None:
             n = self.count
             self.recorder.warm(0.0, np.zeros((n, 2)), np.zeros((n, n)), stats_row(self.stats))

@@ -290,7 +290,7 @@ class Plant:
         if recorder is not None:
             recorder.warm(0.0, self.p.copy(), ex.leader_of(scenario, 0.0))
         if self.kind != "static":
-            K.warm(self.setup, chaos=False, channel=False)
+            K.warm(self.setup, chaos=False, channel=False, control=False)
         self.ticks_total = self.setup.n_steps // self.k_ex
         if free_run:  # a plant on its own (a ground station flies it): physics from launch
             if lockstep:

@@ -72,3 +72,29 @@ def test_motion_validation():
         Motion(rho0=20.0, sensor=RangeSensor(max_range=8.0))
     with pytest.raises(ScenarioError, match="waypoints"):
         Leader(waypoints=((0.0, 0.0, 0.0), (0.0, 1.0, 1.0)))
+
+
+@pytest.mark.parametrize("motion", [Motion(), Motion(leader=Leader(
+    waypoints=((0.0, 0.0, 0.0), (10.0, 10.0, 20.0), (20.0, 10.0, 0.0)), amplitude=8.0,
+    length=50.0), damping=0.7, accel_max=0.3)])
+def test_the_compiled_control_law_is_numpy_s_to_the_last_bits(motion):
+    """The swarm's agents and simulate's sampled mode command with kernel.leader_control:
+    motion.control to within a bit of its terms (math.exp and NumPy's exp may differ in
+    the last one), clipped where NumPy clips, before, between and after the waypoints."""
+    from chaoslink import kernel as K
+
+    rng = np.random.default_rng(4)
+    clipped = 0
+    for t in np.linspace(-5.0, 30.0, 141):
+        p, v = rng.uniform(-30, 30, (6, 2)), rng.normal(0, 1.5, (6, 2))
+        push = rng.normal(0, 0.5, (6, 2)) * (rng.random() < 0.5)
+        offsets = rng.uniform(-5, 5, (6, 2))
+        want = control(t, p, v, push, offsets, motion)
+        got = K.leader_control(t, p, v, push, offsets, motion)
+        scale = np.abs(push) + motion.leader.amplitude / motion.leader.length * 60 + \
+            motion.damping * np.abs(v)  # the size of the terms summed
+        assert np.all(np.abs(got - want) <= 4e-16 * scale)
+        clipped += int(np.sum(np.isclose(np.hypot(*want.T), motion.accel_max)))
+    assert clipped > 20  # the clip exercised
+    one = K.leader_control(2.0, p[:1], v[:1], push[:1], offsets[:1], motion)
+    np.testing.assert_array_equal(one, K.leader_control(2.0, p, v, push, offsets, motion)[:1])
