@@ -21,6 +21,7 @@ Each platform is a 2-D double integrator p̈ = u with the paper's control
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -131,16 +132,27 @@ def ray_directions(v: np.ndarray, sensor: RangeSensor) -> np.ndarray:
     """Unit ray directions (N, R, 2), ray k at angle heading + fov·((k + ½)/R − ½).
 
     A full 360° scan is world-aligned (heading 0); a partial one is centred on the
-    direction of travel (heading 0, the +y axis of the workspace, when at rest).
+    direction of travel (heading 0, the +y axis of the workspace, when at rest). A full
+    scan's rays are the same every sweep: worked out once (read-only, one per platform).
     """
-    fov = np.deg2rad(sensor.fov_deg)
-    offsets = fov * ((np.arange(sensor.n_rays) + 0.5) / sensor.n_rays - 0.5)
     if sensor.fov_deg >= 360.0:
-        heading = np.zeros(len(v))
-    else:
-        heading = np.arctan2(v[:, 1], v[:, 0])
-    angles = heading[:, None] + offsets[None, :]
+        return np.broadcast_to(_world_rays(sensor), (len(v), sensor.n_rays, 2))
+    heading = np.arctan2(v[:, 1], v[:, 0])
+    angles = heading[:, None] + _ray_offsets(sensor)[None, :]
     return np.stack([np.cos(angles), np.sin(angles)], axis=2)
+
+
+def _ray_offsets(sensor: RangeSensor) -> np.ndarray:
+    fov = np.deg2rad(sensor.fov_deg)
+    return fov * ((np.arange(sensor.n_rays) + 0.5) / sensor.n_rays - 0.5)
+
+
+@functools.lru_cache(maxsize=8)
+def _world_rays(sensor: RangeSensor) -> np.ndarray:
+    angles = 0.0 + _ray_offsets(sensor)  # (heading 0: the sum as it was, bit for bit)
+    rays = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    rays.flags.writeable = False
+    return rays
 
 
 def scan(p: np.ndarray, v: np.ndarray, sensor: RangeSensor,
