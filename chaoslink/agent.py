@@ -120,7 +120,7 @@ from . import exchange as ex
 from . import kernel as K
 from .errors import SimulationError
 from .estimator import sigma_one
-from .motion import ray_directions, repulsion
+from .motion import ray_directions
 from .protocol import (
     CHAOS_LIMIT,
     PROBE,
@@ -1110,7 +1110,7 @@ class Agent:
         t = k * self.period
         if ranges is not None:
             directions = ray_directions(telem.v, self.sc.motion.sensor)
-            self.push = repulsion(ranges, directions, self.sc.motion)
+            self.push = K.repulsion(ranges, directions, self.sc.motion)
         _prune(self.telemetry, k)  # (what period k uses is passed in)
         _prune(self.scans, k)
         if k < self.next_setpoint:

@@ -35,8 +35,9 @@ from .formation import control_from_bearings as formation_control
 from .formation import drag
 from .kernel import gains as compiled_gains
 from .kernel import leader_control as compiled_control
+from .kernel import repulsion as compiled_repulsion
 from .kernel import scan as compiled_scan
-from .motion import leader_center, repulsion
+from .motion import leader_center
 from .oscillators import output
 from .topology import estimated_distances, three_node_adjacency
 from .tracks import positions as track_positions
@@ -133,7 +134,7 @@ def sensed_push(p: np.ndarray, v: np.ndarray, scenario) -> np.ndarray:
     """F_O from a sweep of the true geometry, as OBSTACLE_DISTANCE delivers the ranges."""
     motion = scenario.motion
     ranges, directions = compiled_scan(p, v, motion.sensor, scenario.obstacles)
-    return repulsion(scan_wire(ranges, motion.sensor.max_range), directions, motion)
+    return compiled_repulsion(scan_wire(ranges, motion.sensor.max_range), directions, motion)
 
 
 def plant_positions(p: np.ndarray, scenario) -> np.ndarray:

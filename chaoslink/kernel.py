@@ -277,6 +277,36 @@ def _repulsion(prm: np.ndarray, p: np.ndarray, v: np.ndarray, edges: np.ndarray,
         push[i, 1] = -mag * by
 
 
+@njit(cache=True)
+def _nearest_push(rho0: float, eta: float, ranges: np.ndarray, directions: np.ndarray,
+                  push: np.ndarray) -> None:
+    """Mirror of :func:`chaoslink.motion.repulsion`: the nearest return of each scan (the
+    first of equal ones, and a NaN before any, as ``np.argmin``)."""
+    for i in range(ranges.shape[0]):
+        nearest, best = 0, ranges[i, 0]
+        for k in range(1, ranges.shape[1]):
+            if math.isnan(best):
+                break
+            r = ranges[i, k]
+            if r < best or math.isnan(r):
+                nearest, best = k, r
+        rho = max(best, 1e-3 * rho0)  # (a NaN stays NaN: no push)
+        mag = eta * (1.0 / rho - 1.0 / rho0) / (rho * rho) if rho <= rho0 else 0.0
+        push[i, 0] = -mag * directions[i, nearest, 0]
+        push[i, 1] = -mag * directions[i, nearest, 1]
+
+
+def repulsion(ranges: np.ndarray, directions: np.ndarray, motion) -> np.ndarray:
+    """:func:`chaoslink.motion.repulsion`, compiled: the same bits (tests/test_motion.py)
+    in about 1 µs where NumPy's calls on an agent's one scan take some 15. Every agent
+    and simulate's sampled mode (exchange.sensed_push) push with it."""
+    r = np.ascontiguousarray(ranges, dtype=np.float64)
+    push = np.empty((len(r), 2))
+    _nearest_push(float(motion.rho0), float(motion.eta), r,
+                  np.ascontiguousarray(directions, dtype=np.float64), push)
+    return push
+
+
 @njit(cache=True, inline='always')
 def _leader(t: float, wp: np.ndarray) -> tuple[float, float]:
     last = wp.shape[0] - 1
@@ -758,11 +788,14 @@ def warm(setup, *, chaos: bool = True, plant: bool = True, channel: bool = True,
     from numba's cache, before a swarm process needs them (done in its first period, the
     loading alone made a real-time period 0.1-1 s late). ``channel``: :func:`gains`;
     ``plant``, of the leader kind: its range finder's :func:`scan` too; ``control``, of
-    that kind: :func:`leader_control`."""
+    that kind: :func:`leader_control` and :func:`repulsion`."""
     init = setup.initial
     if control and setup.kind == "leader":
         leader_control(0.0, init.p, init.v, np.zeros_like(init.p), setup.offsets,
                        setup.scenario.motion)
+        sensor = setup.scenario.motion.sensor
+        repulsion(np.full((len(init.p), sensor.n_rays), sensor.max_range),
+                  ray_directions(init.v, sensor), setup.scenario.motion)
     if channel:
         sc = setup.scenario
         gains(init.p, sc.obstacles, sc.channel)

@@ -74,6 +74,34 @@ def test_motion_validation():
         Leader(waypoints=((0.0, 0.0, 0.0), (0.0, 1.0, 1.0)))
 
 
+@pytest.mark.parametrize("sensor", [RangeSensor(), RangeSensor(n_rays=7, fov_deg=120.0)])
+def test_the_compiled_repulsion_is_numpy_s_to_the_bit(sensor):
+    """Every agent and simulate's sampled mode push with kernel.repulsion: motion.repulsion
+    bit for bit (signed zeros too), from the nearest return of each scan, the first of equal
+    ones, rho floored at 1e-3 rho0, nothing beyond rho0; a NaN range is the nearest as
+    np.argmin has it (no push), never a crash."""
+    from chaoslink import kernel as K
+    from chaoslink.motion import ray_directions
+
+    motion = Motion(sensor=sensor)
+    rng = np.random.default_rng(9)
+    pushed = 0
+    for trial in range(200):
+        n = int(rng.integers(1, 7))
+        v = rng.normal(0, 1.0, (n, 2)) * (trial % 5 != 0)  # at rest too (heading 0)
+        ranges = rng.uniform(0.0, 1.5 * motion.rho0, (n, sensor.n_rays))
+        ranges[rng.random(ranges.shape) < 0.3] = sensor.max_range
+        ranges = np.round(ranges, int(rng.integers(0, 3)))  # ties, and 0.0 (floored)
+        if trial % 7 == 0:
+            ranges[0, int(rng.integers(sensor.n_rays))] = np.nan
+        directions = ray_directions(v, sensor)
+        want = repulsion(ranges, directions, motion)
+        got = K.repulsion(ranges, directions, motion)
+        assert want.tobytes() == got.tobytes(), (trial, want, got)
+        pushed += int(np.count_nonzero(np.any(want != 0.0, axis=1)))
+    assert pushed > 100  # within rho0 on most rows: the law exercised, not only its zero
+
+
 @pytest.mark.parametrize("motion", [Motion(), Motion(leader=Leader(
     waypoints=((0.0, 0.0, 0.0), (10.0, 10.0, 20.0), (20.0, 10.0, 0.0)), amplitude=8.0,
     length=50.0), damping=0.7, accel_max=0.3)])
