@@ -332,7 +332,9 @@ def run_sampled(setup: Setup, *, compiled: bool, progress: Progress | None = Non
 
     Every ``exchange_period`` the plant reports, the medium forms r from what the agents
     transmitted, the agents command their vehicles; then agents and vehicles integrate
-    one period with those values held. ``compiled`` picks the numba or NumPy steps.
+    one period with those values held. ``compiled`` picks the numba or NumPy steps of the
+    integration; the exchange's own (gains, scan, control, push) are the kernel's either
+    way, as in every process of the swarm (the one rule).
     """
     from . import exchange as ex
 
