@@ -10,6 +10,11 @@ Differences that are not numerical: static networks (no motion) keep their
 gains in CSR form so that a sparse random geometric graph of 1000 nodes costs
 O(links) per evaluation, and polygons are skipped by bounding box before their
 edges are tested.
+
+The sampled exchange (:mod:`chaoslink.exchange`: the swarm's processes and
+``simulate``'s sampled mode) calls four of these loops on its small arrays through
+:func:`gains`, :func:`scan`, :func:`leader_control` and :func:`repulsion`, each tested
+against its NumPy function (tests/test_geometry.py, tests/test_motion.py).
 """
 
 from __future__ import annotations
@@ -298,7 +303,7 @@ def _nearest_push(rho0: float, eta: float, ranges: np.ndarray, directions: np.nd
 
 def repulsion(ranges: np.ndarray, directions: np.ndarray, motion) -> np.ndarray:
     """:func:`chaoslink.motion.repulsion`, compiled: the same bits (tests/test_motion.py)
-    in about 1 µs where NumPy's calls on an agent's one scan take some 15. Every agent
+    in under 2 µs where NumPy's calls on an agent's one scan take some 12. Every agent
     and simulate's sampled mode (exchange.sensed_push) push with it."""
     r = np.ascontiguousarray(ranges, dtype=np.float64)
     push = np.empty((len(r), 2))
