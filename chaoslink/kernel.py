@@ -255,6 +255,14 @@ def _csr_matvec(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, x: np
 # --------------------------------------------------------------------------- motion
 
 
+@njit(cache=True, inline='always')
+def _push_magnitude(nearest: float, rho0: float, eta: float) -> float:
+    """|F_O| from the nearest return (motion.repulsion): rho floored at 1e-3 rho0, zero
+    beyond rho0 (and for a NaN)."""
+    rho = max(nearest, 1e-3 * rho0)
+    return eta * (1.0 / rho - 1.0 / rho0) / (rho * rho) if rho <= rho0 else 0.0
+
+
 @njit(cache=True)
 def _repulsion(prm: np.ndarray, p: np.ndarray, v: np.ndarray, edges: np.ndarray,
                owner: np.ndarray, bounds: np.ndarray, rays: np.ndarray,
@@ -276,8 +284,7 @@ def _repulsion(prm: np.ndarray, p: np.ndarray, v: np.ndarray, edges: np.ndarray,
             dist = _ray_distance(p[i, 0], p[i, 1], ux, uy, max_range, edges, bounds, owner)
             if dist < best:
                 best, bx, by = dist, ux, uy
-        rho = max(best, 1e-3 * rho0)
-        mag = eta * (1.0 / rho - 1.0 / rho0) / (rho * rho) if rho <= rho0 else 0.0
+        mag = _push_magnitude(best, rho0, eta)
         push[i, 0] = -mag * bx
         push[i, 1] = -mag * by
 
@@ -295,8 +302,7 @@ def _nearest_push(rho0: float, eta: float, ranges: np.ndarray, directions: np.nd
             r = ranges[i, k]
             if r < best or math.isnan(r):
                 nearest, best = k, r
-        rho = max(best, 1e-3 * rho0)  # (a NaN stays NaN: no push)
-        mag = eta * (1.0 / rho - 1.0 / rho0) / (rho * rho) if rho <= rho0 else 0.0
+        mag = _push_magnitude(best, rho0, eta)  # (a NaN range: no push)
         push[i, 0] = -mag * directions[i, nearest, 0]
         push[i, 1] = -mag * directions[i, nearest, 1]
 
