@@ -305,7 +305,8 @@ class Part:
     out as them. Each ``send_columns`` has a fixed cost (about 0.35 ms of CPU here, and
     more on Rerun's own threads): one per signal per batch, the parts cost a swarm some
     6 % of its CPU per period in lockstep (5 sends a batch per agent, 2 N + 1 for the
-    plant), one per part a fifth of that or less (README, Performance).
+    plant), one per part a fifth of that or less (docs/PERFORMANCE.md, *Change by
+    change*: the recording parts).
 
     ``add`` only buffers: the service calls :meth:`idle` when it has sent what it had
     to send (its timer), so building columns (milliseconds for a batch) never sits
@@ -375,7 +376,7 @@ class Part:
         agent whose period is done, an emulator between relays). When it is not, nothing
         is sent unless :meth:`overdue`: a send takes 0.3-4 ms of wall time in a loaded
         swarm, and one that ran into the next sample's time held up the period of every
-        agent (README, Performance)."""
+        agent (docs/PERFORMANCE.md, *The recording between the exchanges*)."""
         if not quiet and not self.overdue(now):
             return False
         if self.takes_rows(now):

@@ -333,7 +333,7 @@ def test_agents_sharing_a_process_fly_the_same_run(tmp_path):
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_agents_run_under_the_batch_policy_and_nothing_else_does(tmp_path, mode):
     """A woken agent does not preempt the plant or the emulator halfway through sending a
-    period's datagrams (SCHED_BATCH: README, Performance), in either clock: in real time
+    period's datagrams (SCHED_BATCH: README, *Clocks*), in either clock: in real time
     the agents' clocks start on r_0's arrival, and an emulator preempted after each r_0
     gave them clocks milliseconds apart."""
     extra = ["--realtime", "--time-scale", "1"] if mode == "realtime" else []
