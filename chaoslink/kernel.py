@@ -229,8 +229,13 @@ def gains(positions: np.ndarray, obstacles, channel, beta: np.ndarray | None = N
 @functools.lru_cache(maxsize=16)
 def _channel_parameters(tau: float, range_max: float, min_distance: float) -> np.ndarray:
     prm = np.zeros(N_PARAMS)
-    prm[P_TAU], prm[P_RANGE], prm[P_DMIN] = tau, range_max, min_distance
+    _set_channel(prm, tau, range_max, min_distance)
     return prm
+
+
+def _set_channel(prm: np.ndarray, tau: float, range_max: float, min_distance: float) -> None:
+    """The channel's slots of a parameter vector (:func:`_parameters`, :func:`gains`)."""
+    prm[P_TAU], prm[P_RANGE], prm[P_DMIN] = tau, range_max, min_distance
 
 
 @njit(cache=True, inline='always')
@@ -368,9 +373,18 @@ def leader_control(t: float, p: np.ndarray, v: np.ndarray, push: np.ndarray,
 @functools.lru_cache(maxsize=16)
 def _leader_parameters(motion) -> tuple[np.ndarray, np.ndarray]:
     prm = np.zeros(N_PARAMS)
-    prm[P_AMP], prm[P_LEN] = motion.leader.amplitude, motion.leader.length
-    prm[P_DAMP], prm[P_AMAX] = motion.damping, motion.accel_max
+    _set_leader(prm, motion)
     return prm, np.ascontiguousarray(motion.leader.array())
+
+
+def _set_leader(prm: np.ndarray, mo) -> None:
+    """The leader kind's slots of a parameter vector: its range finder, push and control
+    (:func:`_parameters`, :func:`leader_control`)."""
+    prm[P_FOV], prm[P_MAXR], prm[P_NRAYS] = (mo.sensor.fov_deg, mo.sensor.max_range,
+                                             mo.sensor.n_rays)
+    prm[P_ETA], prm[P_RHO0], prm[P_DAMP], prm[P_AMAX] = (mo.eta, mo.rho0, mo.damping,
+                                                         mo.accel_max)
+    prm[P_AMP], prm[P_LEN] = mo.leader.amplitude, mo.leader.length
 
 
 # --------------------------------------------------------------------------- tracks, formation
@@ -623,8 +637,7 @@ def _parameters(setup) -> np.ndarray:
     prm[P_DT] = sc.dt
     prm[P_GAMMA], prm[P_NU] = sc.estimator.gamma, sc.estimator.nu
     prm[P_CLAMP] = 1.0 if sc.estimator.clamp else 0.0
-    prm[P_TAU], prm[P_RANGE], prm[P_DMIN] = (sc.channel.tau, sc.channel.range_max,
-                                             sc.channel.min_distance)
+    _set_channel(prm, sc.channel.tau, sc.channel.range_max, sc.channel.min_distance)
     prm[P_O0], prm[P_O1], prm[P_O2] = sc.oscillator.params()
     prm[P_KIND] = sc.oscillator.kind
     if sc.identification is not None:
@@ -634,12 +647,7 @@ def _parameters(setup) -> np.ndarray:
     if setup.kind == "formation":
         prm[P_W], prm[P_PHID] = sc.motion.w, math.radians(sc.motion.bearing_deg)
     if setup.kind == "leader":
-        mo = sc.motion
-        prm[P_FOV], prm[P_MAXR], prm[P_NRAYS] = (mo.sensor.fov_deg, mo.sensor.max_range,
-                                                 mo.sensor.n_rays)
-        prm[P_ETA], prm[P_RHO0], prm[P_DAMP], prm[P_AMAX] = (mo.eta, mo.rho0, mo.damping,
-                                                             mo.accel_max)
-        prm[P_AMP], prm[P_LEN] = mo.leader.amplitude, mo.leader.length
+        _set_leader(prm, sc.motion)
     return prm
 
 
