@@ -400,6 +400,10 @@ class _Supervisor:
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
+            for child in self.children:  # the medium's progress pipe, ended or stopped
+                pipe = getattr(child.process, "stdout", None)
+                if pipe is not None and child.process.poll() is not None:
+                    pipe.close()
 
     def _start(self, child: Child) -> None:
         medium, env = child.name == "medium", {PARENT_ENV: str(os.getpid())}
