@@ -347,3 +347,77 @@ def test_the_real_time_floor_answers_every_sample_and_counts_the_pattern_s_messa
 def test_the_real_time_floor_refuses_a_run_too_short_to_time():
     with pytest.raises(ValueError, match="period 50"):
         _tool("bench_swarm").realtime_floor(2, 20.0, 2.0, BASE_PORT)
+
+
+def _stopped(pid: int) -> bool:
+    return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "T"
+
+
+def test_in_turns_a_stopped_side_stops_every_process_and_resumes_where_it_was():
+    """A side of the benchmark's measurement in turns: SIGSTOP stops each of its
+    processes (the limit's plant, emulator and agents), its periods stand still while it
+    is stopped, and it goes on from there once continued."""
+    bench = _tool("bench_swarm")
+    side, processes = bench._limit_side(2, BASE_PORT)
+    try:
+        bench._follow(side, processes[0])
+        assert bench._reached(side, 50, time.monotonic() + 60)
+        side.send(bench.signal.SIGSTOP)
+        deadline = time.monotonic() + 5
+        while not all(map(_stopped, side.roles)):
+            assert time.monotonic() < deadline, "not every process stopped"
+            time.sleep(0.01)
+        assert len(side.roles) == 4 and sorted(side.roles.values()) == \
+            ["agents", "agents", "medium", "plant"]
+        time.sleep(bench.SETTLE)
+        lines, period = len(side.marks), side.marks[-1]
+        time.sleep(0.5)
+        assert len(side.marks) == lines  # nothing ran
+        cpu = side.cpu()
+        time.sleep(0.2)
+        assert side.cpu() == cpu  # frozen: what a slice's CPU per period is taken from
+        side.send(bench.signal.SIGCONT)
+        assert side.wait_mark(lines, time.monotonic() + 10) is not None
+        assert period <= side.marks[lines] <= period + 20  # from where it was
+        assert bench._reached(side, side.marks[lines] + 50, time.monotonic() + 30)
+    finally:
+        bench._end(side, processes)
+
+
+def test_the_limit_in_turns_against_itself_comes_out_near_one():
+    """The measurement in turns on the same code both sides: the rounds' ratios centre
+    on 1 (the method pairs neighbouring seconds of the machine, whatever it does), and
+    each side's slices keep the machine's two cores busy, not one (the other side
+    stopped meanwhile)."""
+    bench = _tool("bench_swarm")
+    rounds = bench.paired_limits(2, rounds=6, slice_s=0.5, ports=(BASE_PORT, BASE_PORT + 50))
+    figures = bench.pooled(rounds)
+    assert figures["rounds"] == 6
+    assert 0.67 < figures["ratio"] < 1.5, figures
+    for a, b in rounds:
+        for side in (a, b):
+            busy = sum(side["cpu_per_period"].values()) * side["periods_per_s"] / 1e6
+            assert side["periods_per_s"] > 10 and 0.3 < busy <= 2.2, (side, busy)
+
+
+def test_the_swarm_in_turns_with_its_limit_counts_both_sides_rounds(tmp_path):
+    """``tools/bench_swarm.py`` in turns: a real lockstep swarm (two vehicles) and the
+    limit, each stopped while the other runs: every round has a rate and CPU per period
+    for both sides, the swarm's parts all counted, and the run stopped once measured."""
+    bench = _tool("bench_swarm")
+    scenario = bench.ring_scenario(2, tmp_path)
+    rounds = bench.paired_rates(2, scenario, tmp_path / "run", rounds=2, slice_s=0.5,
+                                swarm_port=BASE_PORT, limit_port=BASE_PORT + 50)
+    assert len(rounds) == 2
+    for swarm, limit in rounds:
+        assert swarm["periods_per_s"] > 5 and limit["periods_per_s"] > 5
+        assert all(us > 0 for us in swarm["cpu_per_period"].values()), swarm
+        assert all(us > 0 for us in limit["cpu_per_period"].values()), limit
+    figures = bench.pooled(rounds)  # medians: of two rounds, their mean
+    assert figures["first"]["periods_per_s"] == \
+        pytest.approx(sum(s["periods_per_s"] for s, _ in rounds) / 2)
+    assert figures["ratio"] == pytest.approx(sum(s["periods_per_s"] / lim["periods_per_s"]
+                                                 for s, lim in rounds) / 2)
+    leftover = [pid for pid in bench.children(os.getpid())
+                if bench.part_name(pid) is not None]
+    assert not leftover, "the swarm's processes outlived its measurement"

@@ -1,6 +1,7 @@
 """Benchmark of the SITL swarm, side by side with its baseline in one run.
 
-    python tools/bench_swarm.py [--sizes 5 20] [--periods 2000] [--repeats 3]
+    python tools/bench_swarm.py [--sizes 5 20] [--repeats 3] [--rounds 10] [--slice 1]
+                                [--check] [--whole-runs [--periods 2000]]
                                 [--realtime 20@100 5@100 20@20] [--realtime-duration 30]
                                 [--skip-realtime] [--skip-floor]
 
@@ -29,25 +30,35 @@
    the latency as the swarm's loop takes them) and no dynamics: what the layout costs
    on this machine before our services do anything (``--skip-floor``: none).
 
-Medians over ``--repeats`` for 1 and 2 (interleaved, so a noisy neighbour hits both).
+1 and 2 run in turns (:func:`paired_rates`): both at once, each stopped (SIGSTOP) while
+the other runs, ``--rounds`` rounds of a ``--slice`` s slice each, in each of
+``--repeats`` runs; the figures are medians over all the rounds, the ratio the median of
+the rounds' own ratios, with its quartiles. This machine's speed swings twofold within seconds, and whole runs one after
+the other (``--whole-runs``: ``--repeats`` runs of ``--periods`` each, medians) catch
+different spells: ratios of 32 to 65 % within minutes for the same code. ``--check``
+also measures the limit against itself the same way (it should come out near 100 %).
 For both it also prints the CPU time per period of each part (user + system, every
-thread of its process, from period 50 on): the machine's two cores are what both are
-bound by, so the ratio of the rates is close to the inverse ratio of these.
+thread of its process; in turns: over the slices, from period 50 on): the machine's two
+cores are what both are bound by, so the ratio of the rates is close to the inverse
+ratio of these.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import os
 import selectors
+import signal
 import socket
 import statistics
 import struct
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -70,6 +81,7 @@ sys.path[:0] = [str(ROOT / "tests")]
 from procs import children, part_name
 
 HOST = "127.0.0.1"
+PROGRESS = 0.1  # s between the limit plant's progress lines (paired_rates)
 TICKS = os.sysconf("SC_CLK_TCK")
 # ports below Linux's ephemeral range (32768-60999): a socket bound to port 0 by one of the
 # processes starting up could otherwise take a vehicle's port before the plant binds it
@@ -181,10 +193,9 @@ def cpu_per_period(first: tuple[int, dict], last: tuple[int, dict]) -> dict[str,
 # --------------------------------------------------------------------------- 2. the limit
 
 
-def limit_rate(count: int, periods: int, base_port: int, per_process: int = 1) -> dict:
-    """Periods per second of the bare message pattern, in N + 2 processes (agents
-    ``per_process`` to a process: fewer), and the CPU each role spends per period (as
-    :func:`cpu_per_period`)."""
+def _start_limit(count: int, periods: int, base_port: int,
+                 per_process: int = 1) -> list[subprocess.Popen]:
+    """The limit's processes, running: plant, medium, then its agent processes."""
     medium_port = base_port + 10 * count
     common = [str(count), str(periods), str(base_port), str(medium_port)]
     me = [sys.executable, __file__, "--role"]
@@ -196,16 +207,25 @@ def limit_rate(count: int, periods: int, base_port: int, per_process: int = 1) -
                                      f"agent{i}+{min(per_process, count - i)}", *common],
                                stdout=subprocess.PIPE, text=True)
               for i in range(0, count, per_process)]
+    return [plant, medium, *agents]
+
+
+def limit_rate(count: int, periods: int, base_port: int, per_process: int = 1) -> dict:
+    """Periods per second of the bare message pattern, in N + 2 processes (agents
+    ``per_process`` to a process: fewer), and the CPU each role spends per period (as
+    :func:`cpu_per_period`)."""
+    processes = _start_limit(count, periods, base_port, per_process)
+    plant = processes[0]
     try:
-        outs = [p.communicate(timeout=300 if p is plant else 60)[0]
-                for p in [plant, medium, *agents]]
+        outs = [p.communicate(timeout=300 if p is plant else 60)[0] for p in processes]
     finally:
-        for p in [plant, medium, *agents]:
+        for p in processes:
             if p.poll() is None:
                 p.kill()
     cpu = [float(out.split("cpu")[-1]) for out in outs]  # each: "cpu SECONDS", last
+    rate = next(line for line in outs[0].splitlines() if not line.startswith("at "))
     per = 1e6 / (periods - 50)
-    return {"periods_per_s": float(outs[0].split()[0]),
+    return {"periods_per_s": float(rate),
             "cpu_per_period": {"plant": per * cpu[0], "medium": per * cpu[1],
                                "agents": per * sum(cpu[2:])}}
 
@@ -248,8 +268,11 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                 data, addr = key.fileobj.recvfrom(2048)
                 for m in _decode(mavs[key.data], data):
                     (agents if m.get_srcComponent() == 191 else mediums)[key.data] = addr
-        started = None
+        started, said = None, 0.0
         for k in range(periods + 1):
+            if (now := time.monotonic()) - said >= PROGRESS:  # (paired_rates follows it)
+                print("at", k, flush=True)
+                said = now
             if k == 50:
                 started, cpu = time.perf_counter(), time.process_time()
             for i in range(count):
@@ -295,6 +318,8 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                             tx[(m.array_id, round(m.time_usec / 50_000))] = m.data[0]
                         else:
                             fixes[(key.data, round(m.time_boot_ms / 50))] = m.lat
+            for i in range(count):  # used: forgotten (a paired run is long)
+                del tx[(i, k)], fixes[(i, k)]
             replies = [("agents", _chaos(mav, b"CL_RX", i, k * 50_000, RX_VALUES),
                         addr[i]) for i in range(count)]
             for _, data, peer in bundled(replies, {"agents": BUNDLE}):
@@ -332,10 +357,12 @@ def _role(role: str, count: int, periods: int, base_port: int, medium_port: int)
                 vehicle.sendto(SetPositionTargetLocalNed(
                     (motion + 1) * 50, i + 1, 1, 1, 0b110000111111, 0, 0, 0, 0, 0, 0, 0.1, 0.2,
                     0, 0, 0).pack(mav), vehicle_addr)
+                telemetry.discard(motion)  # used: forgotten (a paired run is long)
                 motion += 1
             while chaos < periods and chaos in signal:
                 medium.sendto(_chaos(mav, b"CL_TX", i, (chaos + 1) * 50_000, TX_VALUES),
                               medium_addr)
+                signal.discard(chaos)
                 chaos += 1
         print("cpu", time.process_time() - cpu, flush=True)
     else:  # agentI+K: agents I .. I+K-1, each its own identity and vehicle socket, one
@@ -415,13 +442,252 @@ class _LimitAgent:
             self.vehicle.sendto(SetPositionTargetLocalNed(
                 (self.motion + 1) * 50, i + 1, 1, 1, 0b110000111111, 0, 0, 0, 0, 0, 0, 0.1,
                 0.2, 0, 0, 0).pack(mav), self.vehicle_addr)
+            self.telemetry.discard(self.motion)  # used: forgotten (a paired run is long)
             self.motion += 1
         while self.chaos < periods and self.chaos in self.signal:
             samples.append(_chaos(mav, b"CL_TX", i, (self.chaos + 1) * 50_000,
                                   self.tx_values))
+            self.signal.discard(self.chaos)
             self.chaos += 1
         return samples
 
+
+# --------------------------------------------------------------------------- 1 and 2 in turns
+
+
+PAIRED_PERIODS = 10**6  # more than a paired measurement reaches: each side is stopped, not ended
+SETTLE = 0.1  # s after a slice: a side's last progress lines read (the launcher's: every 0.05 s)
+
+
+class _Side:
+    """One side of :func:`paired_rates`: its processes, stopped and continued together,
+    and the periods it has reached (its progress lines, as they come)."""
+
+    def __init__(self, roles: dict[int, str] | None = None) -> None:
+        self.roles = roles or {}  # pid → plant, medium or agents
+        self.marks: list[int] = []  # the period of each progress line, in order
+        self.seen = threading.Condition()
+        self.reader: threading.Thread | None = None  # the thread that reads its lines
+
+    def mark(self, period: int) -> None:
+        with self.seen:
+            self.marks.append(period)
+            self.seen.notify_all()
+
+    def wait_mark(self, after: int, until: float) -> int | None:
+        """The first period reported after the ``after``-th line (None at ``until``)."""
+        with self.seen:
+            while len(self.marks) <= after:
+                if not self.seen.wait(max(0.0, until - time.monotonic())):
+                    return None
+            return self.marks[after]
+
+    def send(self, sig: int) -> None:
+        for pid in self.roles:
+            try:
+                os.kill(pid, sig)
+            except ProcessLookupError:
+                pass  # (it ended: the measurement says so when its periods stop)
+
+    def cpu(self) -> dict[str, float]:
+        """CPU seconds so far of each role, all its processes (frozen while stopped)."""
+        out = dict.fromkeys(("plant", "medium", "agents"), 0.0)
+        for pid, role in self.roles.items():
+            try:
+                stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            out[role] += (int(stat[11]) + int(stat[12])) / TICKS
+        return out
+
+
+def _role_of(name: str | None) -> str | None:
+    return None if name is None else "agents" if name.startswith("agent") else name
+
+
+class _Done(Exception):
+    """The paired measurement has what it needs: the swarm's launcher stops its run."""
+
+
+def paired_rates(count: int, scenario: Path, out: Path, *, rounds: int = 25,
+                 slice_s: float = 1.0, swarm_port: int = 24000,
+                 limit_port: int = 26000) -> list[tuple[dict, dict]]:
+    """The swarm's lockstep rate and its limit's, measured in turns on the same seconds.
+
+    The machine's speed swings twofold within seconds here, and two runs one after the
+    other (:func:`swarm_rate`, :func:`limit_rate`) catch different spells: the same code
+    gave ratios of 32 to 65 % within minutes. Here both run at once as processes, and
+    each side is stopped (SIGSTOP, every process of it) while the other runs: for each
+    of ``rounds`` rounds the swarm runs ``slice_s`` s, then the limit (the other way
+    round every second round), and each round's ratio compares two neighbouring
+    seconds (:func:`_take_turns`). Lockstep waits for everyone, so a stopped side just
+    resumes where it was (an agent repeats its last sample and setpoint once, its retry
+    timer having run out: a few datagrams a slice, which the swarm pays). Each round's
+    figures, (the swarm's, the limit's): :func:`pooled` makes medians of them."""
+    from sitl import swarm as sw
+
+    limit, limit_processes = _limit_side(count, limit_port)
+    swarm = _Side()
+    result: list[tuple[dict, dict]] = []
+    failure: list[BaseException] = []
+    finished = threading.Event()
+
+    def take_turns() -> None:
+        try:
+            until = time.monotonic() + 120
+            if not _reached(limit, 50, until):
+                raise RuntimeError("the limit did not reach period 50 in 120 s")
+            limit.send(signal.SIGSTOP)
+            mine = set(limit.roles)
+            swarm.roles = {pid: role for pid in children(os.getpid()) if pid not in mine
+                           and (role := _role_of(part_name(pid))) is not None}
+            if not _reached(swarm, 50, until):
+                raise RuntimeError("the swarm did not reach period 50 in 120 s")
+            result.extend(_take_turns(swarm, limit, rounds, slice_s))
+        except BaseException as exc:  # noqa: BLE001  (the main thread raises it)
+            failure.append(exc)
+        finally:
+            swarm.send(signal.SIGCONT)
+            finished.set()
+
+    def progress(tick: int, total: int) -> None:
+        swarm.mark(tick)
+        if len(swarm.marks) == 1:  # every child started: threads are safe now (sitl.spawn)
+            _follow(limit, limit_processes[0])
+            threading.Thread(target=take_turns, daemon=True).start()
+        if finished.is_set():
+            raise _Done
+
+    options = sw.Options(realtime=False, time_scale=1.0, base_port=swarm_port)
+    try:
+        sw.run(str(scenario), sampled(PAIRED_PERIODS), out, options, progress=progress)
+    except _Done:
+        pass
+    finally:
+        _end(limit, limit_processes)
+    if failure:
+        raise failure[0]
+    return result
+
+
+def paired_limits(count: int, *, rounds: int = 25, slice_s: float = 1.0,
+                  ports: tuple[int, int] = (26000, 27000)) -> list[tuple[dict, dict]]:
+    """The method of :func:`paired_rates` on the limit against another limit: its check.
+    The same code on both sides should come out at a ratio of about 1, whatever the
+    machine does meanwhile."""
+    a, a_processes = _limit_side(count, ports[0])
+    b, b_processes = _limit_side(count, ports[1])
+    try:
+        for side, processes in ((a, a_processes), (b, b_processes)):
+            _follow(side, processes[0])
+        until = time.monotonic() + 120
+        for side in (a, b):
+            if not _reached(side, 50, until):
+                raise RuntimeError("a limit did not reach period 50 in 120 s")
+            side.send(signal.SIGSTOP)
+        return _take_turns(a, b, rounds, slice_s)
+    finally:
+        _end(a, a_processes)
+        _end(b, b_processes)
+
+
+def _limit_side(count: int, base_port: int) -> tuple[_Side, list[subprocess.Popen]]:
+    processes = _start_limit(count, PAIRED_PERIODS, base_port)
+    roles = ["plant", "medium"] + ["agents"] * (len(processes) - 2)
+    return _Side({p.pid: role for p, role in zip(processes, roles)}), processes
+
+
+def _follow(side: _Side, plant: subprocess.Popen) -> None:
+    """The limit plant's progress lines, to its side, from a thread of their own (until
+    the plant ends: :func:`_end`)."""
+    def read() -> None:
+        for line in plant.stdout:
+            if line.startswith("at "):
+                side.mark(int(line.split()[1]))
+
+    side.reader = threading.Thread(target=read, daemon=True)
+    side.reader.start()
+
+
+def _end(side: _Side, processes: list[subprocess.Popen]) -> None:
+    """The limit's processes killed (stopped or not), their pipes read out and closed."""
+    for p in processes:
+        p.kill()
+        p.wait()
+    if side.reader is not None:
+        side.reader.join()  # (the plant's end of the pipe is closed: it reads to the end)
+    for p in processes:
+        p.stdout.close()
+
+
+def _take_turns(first: _Side, second: _Side, rounds: int,
+                slice_s: float) -> list[tuple[dict, dict]]:
+    """Both sides stopped on entry; ``rounds`` rounds of one ``slice_s`` s slice each,
+    ``first`` first in the even rounds, ``second`` in the odd ones. A side's periods in
+    a slice: its first progress line after the slice's end less its first within it
+    (each side says where it is on its first period after a stop: the emulator's lines
+    every 0.2 s, the limit plant's every PROGRESS s); its CPU per period from /proc,
+    frozen while it is stopped. Both sides left running; each round's figures
+    (:func:`_rounds`)."""
+    slices: list[tuple] = []  # (side, index of its first line, CPU before, seconds)
+    for r in range(rounds):
+        for side in (first, second) if r % 2 == 0 else (second, first):
+            before, line = side.cpu(), len(side.marks)
+            side.send(signal.SIGCONT)
+            began = time.monotonic()
+            time.sleep(slice_s)
+            side.send(signal.SIGSTOP)
+            slices.append((side, line, before, time.monotonic() - began))
+            time.sleep(SETTLE)  # its last lines read before its next slice begins
+    for side in (first, second):  # one line more: where each side's last slice ended
+        slices.append((side, len(side.marks), side.cpu(), 0.0))
+        side.send(signal.SIGCONT)
+        if side.wait_mark(slices[-1][1], time.monotonic() + 30) is None:
+            raise RuntimeError("a side stopped reporting its periods")
+    return _rounds(slices, first, second)
+
+
+def _reached(side: _Side, period: int, until: float) -> bool:
+    """Wait until ``side`` reports ``period`` or later (False at ``until``)."""
+    with side.seen:
+        while not side.marks or side.marks[-1] < period:
+            if not side.seen.wait(max(0.0, until - time.monotonic())):
+                return False
+        return True
+
+
+def _rounds(slices: list[tuple], first: _Side, second: _Side) -> list[tuple[dict, dict]]:
+    """Each round's slice of each side: its periods (its side's first line after it less
+    the first within it), its rate and its CPU per period, as (first's, second's)."""
+    figures: dict[_Side, list[dict]] = {first: [], second: []}
+    for side, rows in figures.items():
+        own = [s for s in slices if s[0] is side]
+        for (_, line, before, seconds), (_, after_line, after, _) in itertools.pairwise(own):
+            periods = side.marks[after_line] - side.marks[line]
+            rows.append({"periods_per_s": periods / seconds,
+                         "cpu_per_period": {k: 1e6 * (after[k] - before[k]) / max(periods, 1)
+                                            for k in after}})
+    return list(zip(figures[first], figures[second]))
+
+
+def pooled(rounds: list[tuple[dict, dict]]) -> dict:
+    """The medians over ``rounds`` (of one or several runs in turns) of each side's rate
+    and CPU per period (``first``, ``second``), and the median of the rounds' ratios
+    first / second with its quartiles."""
+    ratios = [a["periods_per_s"] / b["periods_per_s"] for a, b in rounds
+              if b["periods_per_s"] > 0]
+    if not ratios:
+        raise RuntimeError("no round of the measurement in turns counted any period")
+    q1, _, q3 = statistics.quantiles(ratios, n=4) if len(ratios) > 1 else [ratios[0]] * 3
+
+    def medians(rows: list[dict]) -> dict:
+        return {"periods_per_s": statistics.median(r["periods_per_s"] for r in rows),
+                "cpu_per_period": {k: statistics.median(r["cpu_per_period"][k] for r in rows)
+                                   for k in ("plant", "medium", "agents")}}
+
+    return {"first": medians([a for a, _ in rounds]), "second": medians([b for _, b in rounds]),
+            "ratio": statistics.median(ratios), "ratio_quartiles": (q1, q3),
+            "rounds": len(ratios)}
 
 # --------------------------------------------------------------------------- 3. the floor
 
@@ -651,29 +917,46 @@ def _bound(port: int) -> socket.socket:
 # --------------------------------------------------------------------------- main
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--sizes", type=int, nargs="*", default=[5, 20])
-    parser.add_argument("--periods", type=int, default=2000)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--realtime", nargs="+",
-                        default=["20@100", "20@100x10", "5@100", "20@20"], metavar="N@HZ[xK]",
-                        help="real-time runs: N vehicles at HZ exchange (xK: K agents per "
-                             "agent process; default 1, one process per vehicle)")
-    parser.add_argument("--realtime-duration", type=float, default=30.0)
-    parser.add_argument("--skip-realtime", action="store_true")
-    parser.add_argument("--skip-floor", action="store_true",
-                        help="real time without its floor (the bare pattern on the clock)")
-    parser.add_argument("--role", nargs="+", help=argparse.SUPPRESS)
-    args = parser.parse_args()
-    if args.role:
-        role, *numbers = args.role
-        if role.startswith("rt-"):
-            _rt_role(role, *map(int, numbers[:4]), float(numbers[4]))
-        else:
-            _role(role, *map(int, numbers))
-        return 0
-    work = Path(tempfile.mkdtemp(prefix="bench-swarm-"))
+def _lockstep_in_turns(args, work: Path) -> list[tuple]:
+    """1 and 2 in turns (:func:`paired_rates`), ``--repeats`` runs of ``--rounds`` rounds
+    each, pooled (a run's processes have their own layout in memory, which moved one A/A
+    run's ratio by 14 %, others by 2 %); the rows of the CPU table."""
+    print(f"lockstep, in turns: the swarm and its limit each run {args.slice:g} s slices "
+          f"while the other is stopped, {args.repeats} runs of {args.rounds} rounds, "
+          "medians over the rounds; the limit: the same processes and messages, no "
+          "dynamics")
+    print(f"{'N':>4} {'swarm periods/s':>16} {'limit periods/s':>16} {'ratio':>7} "
+          f"{'ratio q1-q3':>14}")
+    cpu_rows = []
+
+    for count in args.sizes:
+        scenario = ring_scenario(count, work)
+        rounds = [pair for r in range(args.repeats)
+                  for pair in paired_rates(count, scenario, work / f"paired-{count}-{r}",
+                                           rounds=args.rounds, slice_s=args.slice)]
+        figures = pooled(rounds)
+        a, b = figures["first"], figures["second"]
+        print(f"{count:>4} {a['periods_per_s']:>16.1f} {b['periods_per_s']:>16.1f} "
+              f"{figures['ratio']:>7.1%} {_quartiles(figures):>14}", flush=True)
+        if args.check:
+            same = pooled([pair for _ in range(args.repeats)
+                           for pair in paired_limits(count, rounds=args.rounds,
+                                                     slice_s=args.slice)])
+            print(f"{count:>4} {'(check: the limit':>16} {'against itself)':>16} "
+                  f"{same['ratio']:>7.1%} {_quartiles(same):>14}", flush=True)
+        cpu_rows += [(count, "swarm", a["periods_per_s"], [a["cpu_per_period"]]),
+                     (count, "limit", b["periods_per_s"], [b["cpu_per_period"]])]
+    return cpu_rows
+
+
+def _quartiles(figures: dict) -> str:
+    q1, q3 = figures["ratio_quartiles"]
+    return f"{q1:.1%}-{q3:.1%}"
+
+
+def _lockstep_whole_runs(args, work: Path) -> list[tuple]:
+    """1 and 2 as whole runs, one after the other (``--whole-runs``: the method of the
+    full runs until 2026-12-25); the rows of the CPU table."""
     print(f"lockstep, {args.periods} exchange periods (0.05) per run, median of "
           f"{args.repeats}; the limit: the same processes and messages, no dynamics")
     print(f"{'N':>4} {'swarm periods/s':>16} {'limit periods/s':>16} {'ratio':>7}")
@@ -689,6 +972,45 @@ def main() -> int:
         print(f"{count:>4} {a:>16.1f} {b:>16.1f} {a / b:>7.1%}", flush=True)
         cpu_rows += [(count, "swarm", a, [run["cpu_per_period"] for run in ours]),
                      (count, "limit", b, [run["cpu_per_period"] for run in limit])]
+    return cpu_rows
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sizes", type=int, nargs="*", default=[5, 20])
+    parser.add_argument("--periods", type=int, default=2000, help="--whole-runs: per run")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="runs of each side (in turns: of --rounds rounds each)")
+    parser.add_argument("--rounds", type=int, default=10,
+                        help="lockstep in turns: rounds of one slice each side")
+    parser.add_argument("--slice", type=float, default=1.0, metavar="S",
+                        help="lockstep in turns: s each side runs a round")
+    parser.add_argument("--check", action="store_true",
+                        help="lockstep in turns: also the limit against itself (about 100 %%)")
+    parser.add_argument("--whole-runs", action="store_true",
+                        help="lockstep as whole runs of --periods, one after the other")
+    parser.add_argument("--realtime", nargs="+",
+                        default=["20@100", "20@100x10", "5@100", "20@20"], metavar="N@HZ[xK]",
+                        help="real-time runs: N vehicles at HZ exchange (xK: K agents per "
+                             "agent process; default 1, one process per vehicle)")
+    parser.add_argument("--realtime-duration", type=float, default=30.0)
+    parser.add_argument("--skip-realtime", action="store_true")
+    parser.add_argument("--skip-floor", action="store_true",
+                        help="real time without its floor (the bare pattern on the clock)")
+    parser.add_argument("--role", nargs="+", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.rounds < 1 or not args.slice > 0:
+        parser.error("--rounds must be at least 1 and --slice more than 0")
+    if args.role:
+        role, *numbers = args.role
+        if role.startswith("rt-"):
+            _rt_role(role, *map(int, numbers[:4]), float(numbers[4]))
+        else:
+            _role(role, *map(int, numbers))
+        return 0
+    work = Path(tempfile.mkdtemp(prefix="bench-swarm-"))
+    cpu_rows = _lockstep_whole_runs(args, work) if args.whole_runs else \
+        _lockstep_in_turns(args, work)
     if cpu_rows:
         print("\nCPU per period from period 50 on (µs, user + system of every thread), "
               "medians; 'cores busy': all of it over the period's wall time (2 cores: at "
