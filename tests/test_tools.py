@@ -421,3 +421,22 @@ def test_the_swarm_in_turns_with_its_limit_counts_both_sides_rounds(tmp_path):
     leftover = [pid for pid in bench.children(os.getpid())
                 if bench.part_name(pid) is not None]
     assert not leftover, "the swarm's processes outlived its measurement"
+
+
+def test_two_checkouts_in_turns_the_same_code_comes_out_near_one(tmp_path):
+    """``tools/ab_swarm.py``: two launchers of the same checkout, each with its own
+    lockstep swarm (two vehicles), in turns: both sides' rounds counted, their ratio
+    near 1, and no launcher or part left behind."""
+    ab = _tool("ab_swarm")
+    root = TOOLS.parent
+    rounds = ab.paired_checkouts(2, (root, root), tmp_path, rounds=4, slice_s=0.5,
+                                 ports=(BASE_PORT, BASE_PORT + 50))
+    assert len(rounds) == 4
+    for old, new in rounds:
+        assert old["periods_per_s"] > 5 and new["periods_per_s"] > 5
+        assert all(us > 0 for us in old["cpu_per_period"].values()), old
+    figures = ab.bench.pooled(rounds)
+    assert 0.5 < figures["ratio"] < 2.0, figures
+    from procs import pids
+
+    assert not pids(str(tmp_path)), "a launcher or a part outlived its run"
