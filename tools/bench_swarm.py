@@ -171,13 +171,19 @@ def parts_cpu(parent: int) -> dict[str, float]:
     out = {}
     for pid in children(parent):
         name = part_name(pid)
-        try:
-            stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue  # gone: it ended
-        if name is not None:
-            out[name] = (int(stat[11]) + int(stat[12])) / TICKS
+        seconds = _cpu_seconds(pid)
+        if name is not None and seconds is not None:
+            out[name] = seconds
     return out
+
+
+def _cpu_seconds(pid: int) -> float | None:
+    """CPU seconds (user + system, all threads) of process ``pid`` so far; None if gone."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(stat[11]) + int(stat[12])) / TICKS
 
 
 def cpu_per_period(first: tuple[int, dict], last: tuple[int, dict]) -> dict[str, float]:
@@ -493,11 +499,7 @@ class _Side:
         """CPU seconds so far of each role, all its processes (frozen while stopped)."""
         out = dict.fromkeys(("plant", "medium", "agents"), 0.0)
         for pid, role in self.roles.items():
-            try:
-                stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            out[role] += (int(stat[11]) + int(stat[12])) / TICKS
+            out[role] += _cpu_seconds(pid) or 0.0  # (0: it ended)
         return out
 
 
