@@ -38,8 +38,10 @@ import array
 import ctypes
 import gc
 import logging
+import math
 import operator
 import os
+import select
 import selectors
 import signal
 import socket
@@ -154,7 +156,7 @@ class UdpTransport:
         not on a failed receive: on most wake-ups one datagram is queued, and a receive
         that fails costs more than the one that succeeded (an exception, 3 µs here)."""
         out = []
-        now = time.monotonic()
+        now = time.monotonic() if self.target is None else None  # (udpin: its peers' time)
         while True:
             try:
                 data, peer = self.sock.recvfrom(65536)
@@ -162,7 +164,7 @@ class UdpTransport:
                 return out
             except ConnectionRefusedError:
                 continue  # an ICMP for an earlier send; the peer is not there (yet)
-            if self.address.kind == "udpin":
+            if now is not None:
                 self.peers[peer] = now
             out.append((data, peer))
             if not self._queued():
@@ -220,6 +222,8 @@ class UdpTransport:
         return list(self.peers)
 
     def send(self, data: bytes, peer: object | None = None) -> None:
+        if peer is None and self.target is not None:  # udpout: its one address
+            peer = self.target
         for destination in ([peer] if peer is not None else self.destinations()):
             try:
                 self.sock.sendto(data, destination)
@@ -369,6 +373,47 @@ class Stalls:
                 "worst_long_s": round(self.worst["long"], 6), "kept": self.kept}
 
 
+class _Poll:
+    """The links that wake :func:`serve`'s loop: ``select`` gives the names of those
+    ready. epoll itself where there is one: ``selectors``' select builds a key object
+    and a tuple for each ready link in Python, a fifth of an agent's loop (opcodes
+    counted on a lockstep swarm, docs/PERFORMANCE.md). Elsewhere ``selectors``."""
+
+    def __init__(self) -> None:
+        self.names: dict[int, str] = {}
+        self._epoll = select.epoll() if hasattr(select, "epoll") else None
+        self._other = None if self._epoll is not None else selectors.DefaultSelector()
+
+    def register(self, fd: int, name: str) -> None:
+        self.names[fd] = name
+        if self._epoll is not None:
+            self._epoll.register(fd, select.EPOLLIN)
+        else:
+            self._other.register(fd, selectors.EVENT_READ, name)
+
+    def unregister(self, fd: int) -> None:
+        del self.names[fd]
+        if self._epoll is not None:
+            self._epoll.unregister(fd)
+        else:
+            self._other.unregister(fd)
+
+    def select(self, timeout: float) -> list[str]:
+        """The names of the links ready within ``timeout`` s (at least that long, as
+        ``selectors`` waits: epoll counts whole milliseconds)."""
+        if self._epoll is None:
+            return [key.data for key, _ in self._other.select(timeout)]
+        names = self.names
+        return [names[fd] for fd, _ in self._epoll.poll(math.ceil(timeout * 1e3) * 1e-3
+                                                         if timeout > 0 else 0)]
+
+    def close(self) -> None:
+        if self._epoll is not None:
+            self._epoll.close()
+        else:
+            self._other.close()
+
+
 def serve(service: Service, transports: dict[str, Transport], *,
           clock: Callable[[], float] = time.monotonic,
           stop: Callable[[], bool] = lambda: False, stamps: bool = False,
@@ -388,10 +433,10 @@ def serve(service: Service, transports: dict[str, Transport], *,
     handed over after: a real-time agent's sample of t_k goes out before the telemetry
     that came meanwhile is decoded (the agent takes a fix that came before t_k as
     the period's, handed over later or not)."""
-    waking = selectors.DefaultSelector()   # the links that wake the loop
-    quiet = selectors.DefaultSelector()    # passive ones, read on every wake-up
+    waking = _Poll()  # the links that wake the loop
+    quiet = _Poll()   # passive ones, read on every wake-up
     for name, transport in transports.items():
-        waking.register(transport.fileno(), selectors.EVENT_READ, name)
+        waking.register(transport.fileno(), name)
     stamped = {name for name, t in transports.items()
                if stamps and hasattr(t, "stamp") and t.stamp()}
     idle = getattr(service, "idle", None)
@@ -426,8 +471,7 @@ def serve(service: Service, transports: dict[str, Transport], *,
                 came = _hand_over(service, transports, ready, stamped, woke, passive, limits)
                 due = max(asked, min(due, came))  # ... a datagram that wakes it came
             else:
-                for key, _ in ready:
-                    link = key.data
+                for link in ready:
                     for data, peer in transports[link].read():
                         _send(transports, service.on_datagram(link, data, peer, clock()),
                               limits)
@@ -449,10 +493,10 @@ def _move(transports, waking, quiet, back: frozenset, away: frozenset) -> None:
     """Links ``back`` wake the loop again, links ``away`` no longer do."""
     for name in back:
         quiet.unregister(transports[name].fileno())
-        waking.register(transports[name].fileno(), selectors.EVENT_READ, name)
+        waking.register(transports[name].fileno(), name)
     for name in away:
         waking.unregister(transports[name].fileno())
-        quiet.register(transports[name].fileno(), selectors.EVENT_READ, name)
+        quiet.register(transports[name].fileno(), name)
 
 
 def _hand_over(service, transports, ready, stamped, now: float,
@@ -462,8 +506,8 @@ def _hand_over(service, transports, ready, stamped, now: float,
     ``passive``) came (``now`` if none says)."""
     offset = time.time() - now  # the wall clock's lead on the service's, for the stamps
     came = []
-    for key, _ in ready:
-        link, transport = key.data, transports[key.data]
+    for link in ready:
+        transport = transports[link]
         if link in stamped:
             came.extend((at, link, data, peer)
                         for data, peer, at in transport.read_stamped(now, offset))

@@ -413,3 +413,38 @@ def test_a_bundled_datagram_reaches_the_peer_whole_and_its_frames_decode_each():
     finally:
         receiver.close()
         sender.close()
+
+
+@pytest.mark.parametrize("epoll", [True, False], ids=["epoll", "selectors"])
+def test_the_loops_poll_names_the_links_ready_and_waits_at_least_its_timeout(monkeypatch,
+                                                                             epoll):
+    """serve's links by name, epoll where Linux has it and selectors elsewhere: a link
+    whose datagram waits is named (and no other), a link taken off is never named, and
+    with none ready it waits its whole timeout, not a millisecond less."""
+    from chaoslink import transport
+
+    if not epoll:
+        monkeypatch.delattr(transport.select, "epoll", raising=False)
+    elif not hasattr(transport.select, "epoll"):
+        pytest.skip("no epoll on this system")
+    a, b = (UdpTransport(parse("udpin:127.0.0.1:0")) for _ in range(2))
+    poll = transport._Poll()
+    assert (poll._epoll is not None) == epoll
+    try:
+        poll.register(a.fileno(), "a")
+        poll.register(b.fileno(), "b")
+        began = time.monotonic()
+        assert poll.select(0.0123) == []
+        assert time.monotonic() - began >= 0.0123
+        sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sender.sendto(b"x", ("127.0.0.1", b.port))
+        assert poll.select(1.0) == ["b"]
+        poll.unregister(b.fileno())
+        assert poll.select(0.0) == []  # b still holds its datagram, but is not polled
+        sender.sendto(b"y", ("127.0.0.1", a.port))
+        assert poll.select(1.0) == ["a"]
+        sender.close()
+    finally:
+        poll.close()
+        a.close()
+        b.close()
