@@ -324,6 +324,8 @@ class Agent:
     # ------------------------------------------------------------------ service API
 
     def deadline(self) -> float:
+        if self.lockstep:  # (no rest to come, no clock to wait for)
+            return self.next_retry
         if self.rest is not None and self.state == "flying":
             # the rest of a period whose sample just went out: on the next wake-up (r's),
             # half a period at the latest (module docstring); in a group, at once
@@ -386,6 +388,9 @@ class Agent:
         run goes through many periods in TLOG_EVERY s, and a kill between the two left
         the recording rows newer than anything in the tlog."""
         now = time.monotonic() if now is None else now
+        if (self.tlog is None or now - self.tlog_written < TLOG_EVERY) and \
+                (not batch or self.part is None or now < self.part.due_at()):
+            return False  # nothing due, as most wake-ups find (one test, not five calls)
         part = self.part if batch and self.part is not None and \
             (self.quiet(now) or self.part.overdue(now)) else None
         if now - self.tlog_written >= TLOG_EVERY or part is not None and part.takes_rows(now):
@@ -406,6 +411,8 @@ class Agent:
         return due if self.part is None else min(due, self.part.due_at())
 
     def on_timer(self, now: float):
+        if self.lockstep and now < self.next_retry and self.state == "flying":
+            return []  # nothing of the below: every wake-up of a lockstep flight
         out = []
         if self.dry_run and self.state in ("waiting", "configuring"):
             out.extend(self._preflight(now))  # the timeout of the vehicle checks
@@ -875,19 +882,20 @@ class Agent:
     def _lockstep(self, now: float):
         """Advance each half as far as its inputs allow (module docstring)."""
         out = []
+        signal, telemetry = self.signal, self.telemetry
         progressed = True
         while progressed and self.state == "flying":
             progressed = False
             k = self.tick  # first: the sample is what the emulator, and so everyone, waits on
-            if k in self.signal and (not self.motion_needs_r or self.motion_tick > k
-                                     or k >= self.ticks_total):
-                out.extend(self._chaos(k, self.signal[k]))
+            if k in signal and (not self.motion_needs_r or self.motion_tick > k
+                                or k >= self.ticks_total):
+                out.extend(self._chaos(k, signal[k]))
                 progressed = True
             k = self.motion_tick
-            if self.state == "flying" and k < self.ticks_total and k <= self.tick + LEAD and \
-                    self._motion_ready(k):
-                out.extend(self._motion(k, self.telemetry[k], self.scans.get(k),
-                                        self.signal[k][1] if self.motion_needs_r else None))
+            if k in telemetry and self.state == "flying" and k < self.ticks_total and \
+                    k <= self.tick + LEAD and self._motion_ready(k):
+                out.extend(self._motion(k, telemetry[k], self.scans.get(k),
+                                        signal[k][1] if self.motion_needs_r else None))
                 self.motion_tick = k + 1
                 progressed = True
             if progressed:
@@ -1207,6 +1215,8 @@ class Agent:
             self.tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + data)
 
     def _logged(self, out):
+        if self.tlog is None:
+            return out
         for link, data, _ in out:
             if link == "vehicle":
                 self._log(data)
