@@ -162,6 +162,43 @@ def test_streams_are_per_peer_and_ardupilot_streams_nothing_until_asked():
         mavlink.MAV_RESULT_UNSUPPORTED
 
 
+def test_a_stream_turned_off_and_back_to_its_default_mid_flight_is_so_at_once():
+    """What a peer asks changes what is streamed from the next message on (the plant
+    works out its streams again after any command, not every period), and only for it."""
+    plant = _plant("px4")  # PX4: its default streams, 10 Hz, to any peer
+    agent, medium = Gcs(plant, "agent"), Gcs(plant, "medium")
+    for peer in (agent, medium):
+        peer.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 0.0)
+
+    def both(out):  # what the plant sends, to whichever of the two it is for
+        agent._take(out)
+        medium._take(out)
+
+    def interval(microseconds, now):  # the agent's ask for LOCAL_POSITION_NED, acked
+        ask = mavlink.MAVLink_command_long_message(
+            1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, microseconds, 0, 0, 0, 0, 0)
+        both(plant.on_datagram(agent.link, agent.endpoint.encode(ask), agent.name, now))
+        assert agent.last("COMMAND_ACK").result == ACCEPTED
+
+    def fly(first, last):  # 0.1 s ticks: how many LOCAL_POSITION_NED each peer got
+        before = agent.count("LOCAL_POSITION_NED"), medium.count("LOCAL_POSITION_NED")
+        for k in range(first, last):
+            both(plant.on_timer(k * 0.1 + 0.05))  # (between its 0.1 s streams' times)
+        return (agent.count("LOCAL_POSITION_NED") - before[0],
+                medium.count("LOCAL_POSITION_NED") - before[1])
+
+    # 2 s at 10 Hz each time (± the one due as a phase begins or ends)
+    got = fly(1, 21)
+    assert 19 <= got[0] <= 21 and abs(got[0] - got[1]) <= 1
+    interval(-1, 2.1)  # off
+    got = fly(21, 41)
+    assert got[0] == 0 and 19 <= got[1] <= 21
+    interval(0, 4.1)  # back to the default
+    got = fly(41, 61)
+    assert 19 <= got[0] <= 21 and abs(got[0] - got[1]) <= 1
+
+
 def _local_from_fix(lat_e7, lon_e7, origin):
     """North/east of a fix from the origin, WGS84 radii of curvature (independent of pymap3d)."""
     a, f = 6378137.0, 1 / 298.257223563
