@@ -376,8 +376,9 @@ class Stalls:
 class _Poll:
     """The links that wake :func:`serve`'s loop: ``select`` gives the names of those
     ready. epoll itself where there is one: ``selectors``' select builds a key object
-    and a tuple for each ready link in Python, a fifth of an agent's loop (opcodes
-    counted on a lockstep swarm, docs/PERFORMANCE.md). Elsewhere ``selectors``."""
+    and a tuple for each ready link in Python, 182 of a lockstep agent's 4527 opcodes
+    a period in a ring of 20, 71 this way (counted in the live processes,
+    docs/PERFORMANCE.md). Elsewhere ``selectors``."""
 
     def __init__(self) -> None:
         self.names: dict[int, str] = {}
