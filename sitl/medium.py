@@ -228,7 +228,10 @@ class Medium:
             index = self.vehicle_links[link]
             for message in self.vehicle_endpoints[index].receive(data):
                 self._from_vehicle(index, message)
-        out.extend(self._lockstep(now) if self.lockstep else self._realtime(now))
+        if not self.lockstep:
+            out.extend(self._realtime(now))
+        elif self.waiting_since is None or self.samples_in.get(self.tick, 0) == self.count:
+            out.extend(self._lockstep(now))  # (else the period waits on samples still)
         return out
 
     def idle(self) -> None:
