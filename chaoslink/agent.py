@@ -458,9 +458,13 @@ class Agent:
                         rebooted(self.last_local[0], message.time_boot_ms):
                     again = self._vehicle_rebooted(message.time_boot_ms)
             # NED metres of the vehicle's frame → workspace (y, z): position, velocity
-            both = self.site.from_en(np.array([[message.y, message.x],
-                                               [message.vy, message.vx]]))
-            local, velocity = both[:1], both[1:]
+            if self.site.identity:  # two arrays, not one converted and cut in two: four
+                local = np.array([[message.y, message.x]], dtype=float)  # numpy calls
+                velocity = np.array([[message.vy, message.vx]], dtype=float)  # fewer
+            else:
+                both = self.site.from_en(np.array([[message.y, message.x],
+                                                   [message.vy, message.vx]]))
+                local, velocity = both[:1], both[1:]
             self.last_local = (int(message.time_boot_ms), local[0], velocity[0])
             self.height, self.climb_rate = -float(message.z), -float(message.vz)
             self.last_telemetry_wall = self.fix_wall = now
