@@ -440,3 +440,29 @@ def test_two_checkouts_in_turns_the_same_code_comes_out_near_one(tmp_path):
     from procs import pids
 
     assert not pids(str(tmp_path)), "a launcher or a part outlived its run"
+
+
+def test_live_counts_count_each_services_own_loop_in_a_real_swarm(tmp_path):
+    """``tools/live_counts.py``: a real two-vehicle lockstep swarm, its services counted
+    in their own processes, each over the periods it ran, each in its own loop and its
+    own period's code."""
+    done = subprocess.run(
+        [sys.executable, str(TOOLS / "live_counts.py"), "--size", "2", "--periods", "80",
+         "--top", "200", "--base-port", str(BASE_PORT)],
+        capture_output=True, text=True, timeout=240, cwd=tmp_path, check=False)
+    assert done.returncode == 0, done.stderr[-3000:]
+    sections = {}
+    for line in done.stdout.splitlines():
+        if not line.startswith(" ") and ":" in line and "opcodes a period" in line:
+            name = line.split(":")[0]
+            sections[name] = {"head": line, "functions": []}
+        elif line.startswith("    ") and sections:
+            sections[name]["functions"].append(line.split()[-1])
+    assert set(sections) == {"agent0", "plant", "medium"}, done.stdout
+    for name, own in [("agent0", "_chaos"), ("plant", "_step"), ("medium", "_exchange")]:
+        head = sections[name]["head"]
+        per_period, periods = float(head.split()[1]), int(head.split("over ")[1].split()[0])
+        assert periods >= 80 and 300 < per_period < 200_000, head
+        assert "serve" in sections[name]["functions"], sections[name]
+        assert own in sections[name]["functions"], (name, sections[name])
+    assert "_chaos" not in sections["plant"]["functions"]  # each its own process's
