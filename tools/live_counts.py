@@ -89,7 +89,7 @@ def counted(serve, wanted: set[str], out: Path):
 def run(size: int, periods: int, services: set[str], work: Path, base_port: int = 23000
         ) -> dict[str, dict]:
     """Each service's counts from one lockstep run of the ring (by service name)."""
-    import chaoslink.transport as transport
+    from chaoslink import transport
     from sitl import swarm as sw
     from sitl.spawn import can_fork
 
