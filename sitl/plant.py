@@ -191,7 +191,7 @@ class Vehicle:
     next_wall: dict = field(default_factory=dict)
     holding: bool = False
     history: dict = field(default_factory=dict)  # (msg_id, time_boot_ms) → message sent
-    schedule: list = field(default_factory=list)  # its streams, as Plant._streams takes them
+    schedule: list | None = None  # its streams as Plant._streams takes them (None: anew)
     height: float = 0.0        # m above home (set by the plant: its flight altitude)
     grounded: bool = False     # on the ground until a take-off (on_ground copters)
     climb: tuple | None = None  # (wall start, from height, to height, m/s) of a take-off
@@ -252,7 +252,6 @@ class Plant:
         self.global_cache = None
         self.scan_cache = None
         self.requests_pending = False
-        self.stream_changes, self.scheduled = 0, -1  # (_schedule)
         self.default_streams = personality == "px4"  # ArduPilot: streams off until asked
         if personality not in PERSONALITIES:
             raise ValueError(f"personality {personality!r}: one of {', '.join(PERSONALITIES)}")
@@ -414,15 +413,14 @@ class Plant:
 
     def _handle(self, vehicle: Vehicle, message, peer, now: float):
         kind = message.get_type()
-        if kind != "SET_POSITION_TARGET_LOCAL_NED":
-            self.stream_changes += 1  # (a command may change what it streams: _schedule)
         streams = vehicle.peers.get(peer)
         if streams is None:  # a new peer hears who it talks to now, not up to 1 s later
-            self.stream_changes += 1
+            vehicle.schedule = None  # (its streams: _schedule)
             streams = vehicle.peers[peer] = Streams()
             streams.once.add(mavlink.MAVLINK_MSG_ID_HEARTBEAT)
             self.requests_pending = True
         if kind == "COMMAND_LONG" and message.target_system in (0, vehicle.index + 1):
+            vehicle.schedule = None  # (a stream's interval may change)
             out = [self._send(vehicle, self._command(vehicle, message, now, streams), peer)]
             for _vehicle, text in self.notices:  # why it was refused, as autopilots say it
                 out.append(self._send(vehicle, mavlink.MAVLink_statustext_message(
@@ -431,6 +429,7 @@ class Plant:
             return out
         if kind == "REQUEST_DATA_STREAM" and message.target_system in (0, vehicle.index + 1) \
                 and not vehicle.adapter.px4:  # ArduPilot's stream groups (MAVProxy asks so)
+            vehicle.schedule = None
             self._data_stream(streams, message)
             return []
         if kind == "SET_POSITION_TARGET_LOCAL_NED" and \
@@ -547,7 +546,7 @@ class Plant:
                 vehicle.mode, vehicle.streamed, vehicle.stream_since = self.first_mode, None, None
                 vehicle.stream_count, vehicle.climb = 0, None
                 vehicle.peers.clear()
-                self.stream_changes += 1
+                vehicle.schedule = None
                 vehicle.next_wall.clear()
                 vehicle.history.clear()
                 vehicle.clock_ms = round(self.sim * 1e3) + self.boot_ms
@@ -766,13 +765,14 @@ class Plant:
         due_by = sim + 1e-9
         t_ms = int(round(sim * 1e3)) if self.lockstep else None  # the history's key
         fields = None  # every vehicle's, once: on the first position message due
-        if self.scheduled != self.stream_changes:
-            self._schedule()
         for vehicle in self.vehicles:
             if vehicle.back_at is not None:
                 continue  # rebooting
             link = self.link(vehicle.index)
-            for msg_id, wanted in vehicle.schedule:
+            schedule = vehicle.schedule
+            if schedule is None:
+                schedule = vehicle.schedule = self._schedule(vehicle)
+            for msg_id, wanted in schedule:
                 due_to = []
                 for peer, streams, interval in wanted:
                     due = streams.next_due.get(msg_id)
@@ -796,22 +796,21 @@ class Plant:
                             del history[next(iter(history))]
         return out
 
-    def _schedule(self) -> None:
-        """Each vehicle's streams as :meth:`_streams` goes through them every period: the
+    def _schedule(self, vehicle: Vehicle) -> list:
+        """A vehicle's streams as :meth:`_streams` goes through them every period: the
         messages some peer has an interval for (and, in lockstep, ALWAYS_KEPT), each
         with those peers and intervals, in the order of ``sim_streams`` and the peers.
-        Worked out again after anything that may change them (``stream_changes``: a
-        new peer, a command, a stream request, a reboot), not every period: of twenty
-        vehicles' four streams for two peers, two a vehicle are on in a lockstep run."""
-        for vehicle in self.vehicles:
-            vehicle.schedule = []
-            for msg_id in self.sim_streams:
-                default = SIM_STREAMS[msg_id] if self.default_streams else None
-                wanted = [(peer, streams, interval) for peer, streams in vehicle.peers.items()
-                          if (interval := streams.intervals.get(msg_id, default)) is not None]
-                if wanted or (msg_id == ALWAYS_KEPT and self.lockstep):
-                    vehicle.schedule.append((msg_id, wanted))
-        self.scheduled = self.stream_changes
+        Worked out again after anything that may change them (``Vehicle.schedule`` set
+        to None: a new peer, a command, a stream request, a reboot), not every period:
+        of a vehicle's four streams for two peers, two are on in a lockstep run."""
+        schedule = []
+        for msg_id in self.sim_streams:
+            default = SIM_STREAMS[msg_id] if self.default_streams else None
+            wanted = [(peer, streams, interval) for peer, streams in vehicle.peers.items()
+                      if (interval := streams.intervals.get(msg_id, default)) is not None]
+            if wanted or (msg_id == ALWAYS_KEPT and self.lockstep):
+                schedule.append((msg_id, wanted))
+        return schedule
 
     def _first_due(self, vehicle: Vehicle, interval: float) -> float:
         """When a stream's first message is due: at once in lockstep; in real time the

@@ -164,7 +164,8 @@ def test_streams_are_per_peer_and_ardupilot_streams_nothing_until_asked():
 
 def test_a_stream_turned_off_and_back_to_its_default_mid_flight_is_so_at_once():
     """What a peer asks changes what is streamed from the next message on (the plant
-    works out its streams again after any command, not every period), and only for it."""
+    works out its streams again after a command or a new peer, not every period), and
+    only for it; a peer that comes mid-flight is streamed to from then on."""
     plant = _plant("px4")  # PX4: its default streams, 10 Hz, to any peer
     agent, medium = Gcs(plant, "agent"), Gcs(plant, "medium")
     for peer in (agent, medium):
@@ -197,6 +198,11 @@ def test_a_stream_turned_off_and_back_to_its_default_mid_flight_is_so_at_once():
     interval(0, 4.1)  # back to the default
     got = fly(41, 61)
     assert 19 <= got[0] <= 21 and abs(got[0] - got[1]) <= 1
+    late = Gcs(plant, "late")  # a peer that comes mid-flight has the defaults at once
+    late.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 6.1)
+    for k in range(61, 81):
+        late._take(plant.on_timer(k * 0.1 + 0.05))
+    assert 19 <= late.count("LOCAL_POSITION_NED") <= 21
 
 
 def _local_from_fix(lat_e7, lon_e7, origin):
