@@ -388,8 +388,7 @@ class Agent:
         run goes through many periods in TLOG_EVERY s, and a kill between the two left
         the recording rows newer than anything in the tlog."""
         now = time.monotonic() if now is None else now
-        if (self.tlog is None or now - self.tlog_written < TLOG_EVERY) and \
-                (not batch or self.part is None or now < self.part.due_at()):
+        if now < self.idle_due():
             return False  # nothing due, as most wake-ups find (one test, not five calls)
         part = self.part if batch and self.part is not None and \
             (self.quiet(now) or self.part.overdue(now)) else None

@@ -377,8 +377,7 @@ class Part:
         is sent unless :meth:`overdue`: a send takes 0.3-4 ms of wall time in a loaded
         swarm, and one that ran into the next sample's time held up the period of every
         agent (docs/PERFORMANCE.md, *The recording between the exchanges*)."""
-        if not self.pending and (not self.rows or len(self.rows) < self.batch and (
-                time.monotonic() if now is None else now) - self.oldest <= self.max_age):
+        if not self.due(now):
             return False  # nothing due, as most wake-ups find: one test, not three calls
         if not quiet and not self.overdue(now):
             return False

@@ -1,6 +1,7 @@
 """Connection strings and the transports behind them, on real sockets and a real pty."""
 
 import os
+import select
 import selectors
 import socket
 import sys
@@ -415,7 +416,8 @@ def test_a_bundled_datagram_reaches_the_peer_whole_and_its_frames_decode_each():
         sender.close()
 
 
-@pytest.mark.parametrize("epoll", [True, False], ids=["epoll", "selectors"])
+@pytest.mark.parametrize("epoll", [False, *([True] if hasattr(select, "epoll") else [])],
+                         ids=["selectors", *(["epoll"] if hasattr(select, "epoll") else [])])
 def test_the_loops_poll_names_the_links_ready_and_waits_at_least_its_timeout(monkeypatch,
                                                                              epoll):
     """serve's links by name, epoll where Linux has it and selectors elsewhere: a link
@@ -425,8 +427,6 @@ def test_the_loops_poll_names_the_links_ready_and_waits_at_least_its_timeout(mon
 
     if not epoll:
         monkeypatch.delattr(transport.select, "epoll", raising=False)
-    elif not hasattr(transport.select, "epoll"):
-        pytest.skip("no epoll on this system")
     a, b = (UdpTransport(parse("udpin:127.0.0.1:0")) for _ in range(2))
     poll = transport._Poll()
     assert (poll._epoll is not None) == epoll
